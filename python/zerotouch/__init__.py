@@ -1,0 +1,32 @@
+"""zerotouch: force-aware robotic grasping from vision.
+
+A Rust core with a numpy-in/numpy-out Python face for the ZeroTouch method:
+
+- :mod:`zerotouch.labels` -- F* (desired grasp-compression force) labels from
+  recorded force traces, and the pre-contact mask.
+- :mod:`zerotouch.metrics` -- the paper's episode-level offline metrics, streaming
+  accumulation, bootstrap and Wilson intervals, and table reports.
+- :mod:`zerotouch.synthetic` -- a seeded synthetic grasp-episode generator.
+- :mod:`zerotouch.nn` -- the PyTorch twin for training and export (needs the
+  ``torch`` extra; never imported by ``import zerotouch``).
+"""
+
+from __future__ import annotations
+
+from zerotouch import _core
+from zerotouch.errors import (
+    CheckpointError,
+    CheckpointNotFoundError,
+    InvalidInputError,
+    ZeroTouchError,
+)
+
+__version__: str = _core.__version__
+
+__all__ = [
+    "__version__",
+    "ZeroTouchError",
+    "InvalidInputError",
+    "CheckpointError",
+    "CheckpointNotFoundError",
+]

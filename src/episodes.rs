@@ -1,0 +1,136 @@
+//! Grouping frames by episode id.
+//!
+//! Frames of one episode appear in time order, but episodes may be interleaved or
+//! unsorted (SPEC section 0). [`Episodes`] is a CSR-style index: for each episode,
+//! in ascending id order, the positions of its frames in the original arrays, in
+//! their original (time) order. Labels, metrics and replay all iterate over it.
+
+use crate::error::{Error, Result};
+
+/// Frame positions grouped by episode, episodes in ascending id order.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Episodes {
+    ids: Vec<i64>,
+    offsets: Vec<usize>,
+    frames: Vec<usize>,
+}
+
+impl Episodes {
+    /// Group the frames of `episode_index` (one id per frame).
+    ///
+    /// Sorted input (the usual layout of a recorded dataset) is grouped in one
+    /// pass; otherwise a stable sort keeps each episode's frames in time order.
+    pub fn new(episode_index: &[i64]) -> Self {
+        let n = episode_index.len();
+        let sorted = episode_index.windows(2).all(|w| w[0] <= w[1]);
+        let frames: Vec<usize> = if sorted {
+            (0..n).collect()
+        } else {
+            let mut order: Vec<usize> = (0..n).collect();
+            order.sort_by_key(|&i| episode_index[i]);
+            order
+        };
+        let mut ids = Vec::new();
+        let mut offsets = vec![0];
+        for (pos, &frame) in frames.iter().enumerate() {
+            let id = episode_index[frame];
+            if ids.last() != Some(&id) {
+                if pos > 0 {
+                    offsets.push(pos);
+                }
+                ids.push(id);
+            }
+        }
+        offsets.push(n);
+        if n == 0 {
+            offsets = vec![0];
+        }
+        Episodes {
+            ids,
+            offsets,
+            frames,
+        }
+    }
+
+    /// Like [`Episodes::new`], but rejects an empty index and checks that it has
+    /// `n_frames` entries (the length of the per-frame arrays it indexes).
+    pub fn for_frames(episode_index: &[i64], n_frames: usize) -> Result<Self> {
+        if episode_index.len() != n_frames {
+            return Err(Error::invalid(
+                "episode_index",
+                format!("length {n_frames} (one id per frame)"),
+                format!("length {}", episode_index.len()),
+            ));
+        }
+        if n_frames == 0 {
+            return Err(Error::invalid(
+                "episode_index",
+                "at least one frame",
+                "0 frames",
+            ));
+        }
+        Ok(Self::new(episode_index))
+    }
+
+    /// Number of episodes.
+    pub fn len(&self) -> usize {
+        self.ids.len()
+    }
+
+    /// True when there are no frames at all.
+    pub fn is_empty(&self) -> bool {
+        self.ids.is_empty()
+    }
+
+    /// Episode ids in ascending order.
+    pub fn ids(&self) -> &[i64] {
+        &self.ids
+    }
+
+    /// Positions (into the per-frame arrays) of episode `e`'s frames, in time order.
+    pub fn frames(&self, e: usize) -> &[usize] {
+        &self.frames[self.offsets[e]..self.offsets[e + 1]]
+    }
+
+    /// True when every episode's frames are one contiguous, ascending run
+    /// (`frames(e)` is `start..start+len`).
+    pub fn is_contiguous(&self) -> bool {
+        self.frames.iter().enumerate().all(|(i, &f)| i == f)
+    }
+
+    /// Gather `values` at episode `e`'s frames into `out` (cleared first).
+    pub fn gather<T: Copy>(&self, e: usize, values: &[T], out: &mut Vec<T>) {
+        out.clear();
+        out.extend(self.frames(e).iter().map(|&i| values[i]));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn groups_interleaved_ids_in_time_order() {
+        let ep = Episodes::new(&[5, 2, 5, 2, 9, 5]);
+        assert_eq!(ep.ids(), &[2, 5, 9]);
+        assert_eq!(ep.frames(0), &[1, 3]);
+        assert_eq!(ep.frames(1), &[0, 2, 5]);
+        assert_eq!(ep.frames(2), &[4]);
+        assert!(!ep.is_contiguous());
+    }
+
+    #[test]
+    fn sorted_input_is_contiguous() {
+        let ep = Episodes::new(&[0, 0, 1, 1, 1]);
+        assert_eq!(ep.len(), 2);
+        assert!(ep.is_contiguous());
+        assert_eq!(ep.frames(1), &[2, 3, 4]);
+    }
+
+    #[test]
+    fn empty_and_mismatched_are_errors() {
+        assert!(Episodes::new(&[]).is_empty());
+        assert!(Episodes::for_frames(&[], 0).is_err());
+        assert!(Episodes::for_frames(&[1, 2], 3).is_err());
+    }
+}
