@@ -11,6 +11,7 @@
 
 pub mod episodes;
 pub mod error;
+pub mod labels;
 
 pub use error::{Error, Result};
 
