@@ -34,9 +34,11 @@ ranges (|F_ss| from 1 to 9 N), so targets differ between objects and grasps.
 The sampling rate is drawn per episode from ``sample_rates`` (10, 15, 30 Hz).
 Gripper positions carry encoder noise (std 1e-4 units, well inside the default
 ``stable_tol`` of 1e-3), so with the default :func:`zerotouch.labels.extract_fstar`
-parameters successful episodes are eligible and their F* lies within noise of
-the designed steady force :attr:`EpisodeTable.steady_force` (``F_ss`` plus the
-sensor offset).
+parameters every episode is eligible (unless unsuccessful) and its F* lies
+within noise of the designed steady force :attr:`EpisodeTable.steady_force`
+(``F_ss`` plus the sensor offset; the tail of the transient makes F* about
+0.01 N more negative on average). The gripper stops closing, and starts to
+open, exactly on a frame.
 
 Optional outputs: the six-axis wrench ``(Fx, Fy, Fz, Mx, My, Mz)`` with
 ``Fz = fz``, shear ``Fx, Fy`` = a per-episode fraction (+-15 %) of ``fz`` plus
@@ -64,6 +66,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+
+from zerotouch.errors import InvalidInputError
 
 __all__ = [
     "OBJECTS",
@@ -204,7 +208,7 @@ class SyntheticEpisodes:
 def _check_fraction(name: str, value: float) -> float:
     value = float(value)
     if not (math.isfinite(value) and 0.0 <= value <= 1.0):
-        raise ValueError(f"{name}: expected a fraction in [0, 1], found {value}")
+        raise InvalidInputError(f"{name}: expected a fraction in [0, 1], found {value}")
     return value
 
 
@@ -239,20 +243,20 @@ def generate_episodes(
         SyntheticEpisodes.
 
     Raises:
-        ValueError: a parameter out of range.
+        InvalidInputError: a parameter out of range.
     """
     if int(n_episodes) < 1:
-        raise ValueError(f"n_episodes: expected >= 1, found {n_episodes}")
+        raise InvalidInputError(f"n_episodes: expected >= 1, found {n_episodes}")
     n_ep = int(n_episodes)
     unsuccessful_fraction = _check_fraction("unsuccessful_fraction", unsuccessful_fraction)
     rates_choice = np.asarray(sample_rates, dtype=np.float64)
     if rates_choice.ndim != 1 or rates_choice.size == 0 or not np.all(rates_choice >= 5.0):
-        raise ValueError(f"sample_rates: expected rates >= 5 Hz, found {list(rates_choice)}")
+        raise InvalidInputError(f"sample_rates: expected rates >= 5 Hz, found {list(rates_choice)}")
     if not (math.isfinite(noise) and noise >= 0):
-        raise ValueError(f"noise: expected a finite value >= 0, found {noise}")
+        raise InvalidInputError(f"noise: expected a finite value >= 0, found {noise}")
     split_shares = dict(splits) if splits is not None else {"train": 0.7, "val": 0.12, "test": 0.18}
     if not split_shares or any(not (s >= 0) for s in split_shares.values()) or sum(split_shares.values()) <= 0:
-        raise ValueError(f"splits: expected non-negative shares, found {split_shares}")
+        raise InvalidInputError(f"splits: expected non-negative shares, found {split_shares}")
 
     rng = np.random.default_rng(seed)
     u = rng.uniform
@@ -277,9 +281,12 @@ def generate_episodes(
     d_peak = (-f_peak / k) ** (1.0 / p)
     g_f = g_c + d_peak
     t_contact = t_approach + g_c / v_free
-    t_closed = t_contact + d_peak / v_squeeze
+    # The gripper stops, and starts to open, exactly on a frame (the squeeze speed
+    # is adjusted to fit), as a position-controlled gripper reports it.
+    t_closed = np.ceil((t_contact + d_peak / v_squeeze) * rate) / rate
+    v_squeeze = d_peak / (t_closed - t_contact)
     tau = u(0.05, 0.2, n_ep)
-    t_release = t_closed + u(1.5, 3.0, n_ep)
+    t_release = np.round((t_closed + u(1.5, 3.0, n_ep)) * rate) / rate
     v_open = u(0.5, 1.0, n_ep)
     t_end = t_release + u(0.4, 0.8, n_ep)
 
@@ -523,11 +530,11 @@ def simulate_predictions(
     """
     if isinstance(levels, str):
         if levels not in PAPER_LEVELS:
-            raise ValueError(f"levels: expected one of {sorted(PAPER_LEVELS)}, found {levels!r}")
+            raise InvalidInputError(f"levels: expected one of {sorted(PAPER_LEVELS)}, found {levels!r}")
         levels = PAPER_LEVELS[levels]
     share = _check_fraction("episode_share", episode_share)
     if not levels.fstar_mae > abs(levels.fstar_signed):
-        raise ValueError(
+        raise InvalidInputError(
             f"levels: expected fstar_mae > |fstar_signed|, found {levels.fstar_mae} and {levels.fstar_signed}"
         )
     rng = np.random.default_rng(seed)
@@ -559,7 +566,7 @@ def simulate_predictions(
     if reference_fstar is not None:
         given = np.asarray(reference_fstar, dtype=np.float64)
         if given.shape != (n_ep,):
-            raise ValueError(f"reference_fstar: expected shape ({n_ep},), found {given.shape}")
+            raise InvalidInputError(f"reference_fstar: expected shape ({n_ep},), found {given.shape}")
         ref = np.where(np.isfinite(given), given, ref)
     sigma = _sigma_for(levels.fstar_mae, levels.fstar_signed)
     episode_fstar = ref + levels.fstar_signed + rng.normal(0.0, sigma, n_ep)
