@@ -320,27 +320,24 @@ def generate_episodes(
     squeezing = (t >= tc) & (t < tf)
     holding = (t >= tf) & (t < tr)
     releasing = t >= tr
-    g = np.zeros(n)
+    g: np.ndarray = np.zeros(n)
     g = np.where(closing_free, v_free[e] * (t - te), g)
     g = np.where(squeezing, gc + v_squeeze[e] * (t - tc), g)
     g = np.where(holding, gf, g)
     g = np.where(releasing, np.maximum(gf - v_open[e] * (t - tr), 0.0), g)
 
-    force = np.zeros(n)
-    depth = np.clip(g - gc, 0.0, None)
-    force = np.where(squeezing, -k[e] * depth ** p[e], force)
-    since_closed = np.clip(t - tf, 0.0, None)
-    hold_force = f_ss[e] + (f_peak[e] - f_ss[e]) * np.exp(-since_closed / tau[e])
-    slipping = ~success[e] & (t >= t_slip[e])
-    slip_force = f_ss[e] * (slip_level[e] + (1 - slip_level[e]) * np.exp(-np.clip(t - t_slip[e], 0, None) / 0.1))
-    hold_force = np.where(slipping, np.maximum(hold_force, slip_force), hold_force)
-    force = np.where(holding, hold_force, force)
+    def hold_force(at: np.ndarray) -> np.ndarray:
+        """Force with the gripper still, at times `at` (>= closure): the transient
+        decaying to F_ss, and for unsuccessful trials the slip after t_slip."""
+        settled = f_ss[e] + (f_peak[e] - f_ss[e]) * np.exp(-np.clip(at - tf, 0.0, None) / tau[e])
+        slip = f_ss[e] * (slip_level[e] + (1 - slip_level[e]) * np.exp(-np.clip(at - t_slip[e], 0.0, None) / 0.1))
+        return np.where(~success[e] & (at >= t_slip[e]), np.maximum(settled, slip), settled)
+
+    force: np.ndarray = np.zeros(n)
+    force = np.where(squeezing, -k[e] * np.clip(g - gc, 0.0, None) ** p[e], force)
+    force = np.where(holding, hold_force(t), force)
     # Release: unload linearly from the force at release time to zero at g_c.
-    ss_r = np.clip(tr - tf, 0.0, None)
-    at_release = f_ss[e] + (f_peak[e] - f_ss[e]) * np.exp(-ss_r / tau[e])
-    slip_r = f_ss[e] * (slip_level[e] + (1 - slip_level[e]) * np.exp(-np.clip(tr - t_slip[e], 0, None) / 0.1))
-    at_release = np.where(~success[e], np.maximum(at_release, slip_r), at_release)
-    force = np.where(releasing, at_release * np.clip((g - gc) / (gf - gc), 0.0, 1.0), force)
+    force = np.where(releasing, hold_force(tr) * np.clip((g - gc) / (gf - gc), 0.0, 1.0), force)
 
     fz = force + offset[e] + rng.normal(0.0, noise, n)
     gripper = g + rng.normal(0.0, 1e-4, n)
@@ -542,7 +539,7 @@ def simulate_predictions(
     e = np.searchsorted(ids, data.episode_index)
     n, n_ep = len(data), ids.size
 
-    def noisy(truth: npt.NDArray[np.float32], mae: float, per_episode_shape: tuple[int, ...]) -> np.ndarray:
+    def noisy(truth: np.ndarray, mae: float, per_episode_shape: tuple[int, ...]) -> np.ndarray:
         s = mae / _HALF_NORMAL
         bias = rng.normal(0.0, s * math.sqrt(share), (n_ep, *per_episode_shape))
         frame = rng.normal(0.0, s * math.sqrt(1.0 - share), truth.shape)
