@@ -545,3 +545,17 @@ def test_error_invalid_threshold_in_precontact_mask():
 def test_errors_are_value_errors():
     with pytest.raises(ValueError, match=re.escape("gripper")):
         extract_fstar(FZ, G[:3], IDS)
+
+
+def test_threads_share_the_extension():
+    """Calls from several threads (the GIL is released during labelling) give the
+    same labels as one call."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    data = generate_episodes(200, seed=4, unsuccessful_fraction=0.1)
+    args = (data.fz, data.gripper, data.episode_index)
+    base = extract_fstar(*args, success=data.success)
+    with ThreadPoolExecutor(4) as pool:
+        results = list(pool.map(lambda _: extract_fstar(*args, success=data.success), range(8)))
+    for lab in results:
+        labels_equal(base, lab)
