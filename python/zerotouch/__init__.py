@@ -13,7 +13,7 @@ A Rust core with a numpy-in/numpy-out Python face for the ZeroTouch method:
 
 from __future__ import annotations
 
-from zerotouch import _core
+from zerotouch import _core, metrics, report
 from zerotouch.errors import (
     CheckpointError,
     CheckpointNotFoundError,
@@ -29,4 +29,6 @@ __all__ = [
     "InvalidInputError",
     "CheckpointError",
     "CheckpointNotFoundError",
+    "metrics",
+    "report",
 ]

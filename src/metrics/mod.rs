@@ -1,0 +1,777 @@
+//! The paper's episode-level offline metrics (SPEC section 4).
+//!
+//! Every metric is computed per episode first and then averaged over episodes, so
+//! each grasp counts once whatever its length:
+//!
+//! - wrench: per component, the mean over the episode's (masked-in) frames of
+//!   `|pred - target|`; episodes left with no frame are dropped and reported;
+//! - deformation: per frame, the mean over all cells and the 3 channels of
+//!   `|pred - target|` (each channel divided by `scale` where given), then the same
+//!   episode averaging;
+//! - F*: per episode, the median of the per-frame predictions over the eligible
+//!   frames against the episode's reference; absolute and signed errors averaged
+//!   over the episodes that have both.
+//!
+//! All arithmetic is in `f64`. Per-episode sums are exact ([`exact::ExactSum`]),
+//! so the [`Accumulator`] gives bit-identical numbers whether a dataset is fed in
+//! one pass, in chunks (an episode may span chunks) or in shards that are merged.
+//! The one-shot functions ([`wrench_mae`], [`deformation_mae`], [`fstar_errors`])
+//! are a single accumulator update.
+
+pub mod exact;
+mod state;
+
+use std::collections::BTreeMap;
+
+use ndarray::{ArrayView2, ArrayViewD, Axis};
+use rayon::prelude::*;
+
+use crate::episodes::Episodes;
+use crate::error::{check_finite, Error, Result};
+use exact::ExactSum;
+
+/// Wrench component names, in SPEC order.
+pub const WRENCH_NAMES: [&str; 6] = ["Fx", "Fy", "Fz", "Mx", "My", "Mz"];
+
+/// Settings fixed for the life of an [`Accumulator`] (two accumulators merge
+/// only when their configs are equal).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Config {
+    /// Per-channel divisor of the deformation error (`dz, dx, dy`), or none.
+    pub deformation_scale: Option<[f32; 3]>,
+    /// Contact threshold (N) for the pre-contact F* eligibility derived from `fz`.
+    pub contact_threshold: f32,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            deformation_scale: None,
+            contact_threshold: 0.2,
+        }
+    }
+}
+
+impl Config {
+    /// Check the settings (positive finite scale, finite non-negative threshold).
+    pub fn validate(&self) -> Result<()> {
+        if let Some(s) = self.deformation_scale {
+            if let Some(v) = s.iter().find(|v| !(v.is_finite() && **v > 0.0)) {
+                return Err(Error::invalid(
+                    "scale",
+                    "3 finite positive values",
+                    format!("{s:?} (contains {v})"),
+                ));
+            }
+        }
+        if !(self.contact_threshold.is_finite() && self.contact_threshold >= 0.0) {
+            return Err(Error::invalid(
+                "contact_threshold",
+                "a finite value >= 0",
+                self.contact_threshold,
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The argument names used in error messages (they differ between the one-shot
+/// functions and the accumulator's keyword arguments).
+#[derive(Debug, Clone, Copy)]
+pub struct Names {
+    pub wrench_pred: &'static str,
+    pub wrench_target: &'static str,
+    pub deformation_pred: &'static str,
+    pub deformation_target: &'static str,
+    pub fstar_pred: &'static str,
+    pub fstar_reference: &'static str,
+}
+
+impl Names {
+    /// Names of [`Accumulator::update`]'s inputs (keyword names in Python).
+    pub const ACCUMULATOR: Names = Names {
+        wrench_pred: "wrench_pred",
+        wrench_target: "wrench_target",
+        deformation_pred: "deformation_pred",
+        deformation_target: "deformation_target",
+        fstar_pred: "fstar_pred",
+        fstar_reference: "fstar_reference",
+    };
+    /// Names of the one-shot functions' inputs (`pred`, `target`, `pred_fstar`, `reference`).
+    pub const ONE_SHOT: Names = Names {
+        wrench_pred: "pred",
+        wrench_target: "target",
+        deformation_pred: "pred",
+        deformation_target: "target",
+        fstar_pred: "pred_fstar",
+        fstar_reference: "reference",
+    };
+}
+
+/// One chunk of frames (in time order within each episode) and whichever
+/// predictions/targets are available for them.
+#[derive(Debug, Clone)]
+pub struct Chunk<'a> {
+    /// Episode id per frame, (N,).
+    pub episode_index: &'a [i64],
+    /// Wrench prediction and target, each (N, 6), N and N·m.
+    pub wrench: Option<(ArrayView2<'a, f32>, ArrayView2<'a, f32>)>,
+    /// Frame mask for the wrench and deformation metrics, (N,); `false` frames are ignored.
+    pub mask: Option<&'a [bool]>,
+    /// Deformation prediction and target, each (N, ..., 3) (e.g. (N, gh, gw, 3) or (N, G, 3)).
+    pub deformation: Option<(ArrayViewD<'a, f32>, ArrayViewD<'a, f32>)>,
+    /// Per-frame F* prediction and per-frame reference (NaN = no reference), each (N,).
+    pub fstar: Option<(&'a [f32], &'a [f32])>,
+    /// Frames eligible for the F* prediction, (N,). Exclusive with `fz`.
+    pub eligible: Option<&'a [bool]>,
+    /// Measured normal force, (N,): eligible = frames strictly before contact onset.
+    pub fz: Option<&'a [f32]>,
+    /// Argument names for error messages.
+    pub names: Names,
+}
+
+impl<'a> Chunk<'a> {
+    /// A chunk with only `episode_index` set (add the streams you have).
+    pub fn new(episode_index: &'a [i64], names: Names) -> Self {
+        Chunk {
+            episode_index,
+            wrench: None,
+            mask: None,
+            deformation: None,
+            fstar: None,
+            eligible: None,
+            fz: None,
+            names,
+        }
+    }
+}
+
+/// Accumulated state of one episode: sums and counts, plus the eligible F*
+/// predictions (needed for the exact median; one `f32` per eligible frame).
+#[derive(Debug, Clone, Default, PartialEq)]
+struct EpisodeState {
+    wrench_seen: bool,
+    wrench: [ExactSum; 6],
+    wrench_frames: u64,
+    deformation_seen: bool,
+    deformation: ExactSum,
+    deformation_frames: u64,
+    fstar_seen: bool,
+    fstar_preds: Vec<f32>,
+    reference: Option<f32>,
+    contact_seen: bool,
+}
+
+impl EpisodeState {
+    /// Fold in `later`, whose frames come after this state's frames in time.
+    fn append(&mut self, later: EpisodeState) {
+        self.wrench_seen |= later.wrench_seen;
+        for (a, b) in self.wrench.iter_mut().zip(&later.wrench) {
+            a.merge(b);
+        }
+        self.wrench_frames += later.wrench_frames;
+        self.deformation_seen |= later.deformation_seen;
+        self.deformation.merge(&later.deformation);
+        self.deformation_frames += later.deformation_frames;
+        self.fstar_seen |= later.fstar_seen;
+        if !self.contact_seen {
+            self.fstar_preds.extend_from_slice(&later.fstar_preds);
+        }
+        self.contact_seen |= later.contact_seen;
+        self.reference = self.reference.or(later.reference);
+    }
+}
+
+fn check_reference(id: i64, a: Option<f32>, b: Option<f32>, name: &str) -> Result<()> {
+    match (a, b) {
+        (Some(x), Some(y)) if x != y => Err(Error::invalid(
+            name,
+            format!("one reference F* per episode (episode {id})"),
+            format!("{x} and {y}"),
+        )),
+        _ => Ok(()),
+    }
+}
+
+/// Streaming, mergeable accumulator of the episode-level metrics.
+///
+/// Feed chunks with [`Accumulator::update`] (frames of an episode in time order;
+/// an episode may span chunks), combine shards with [`Accumulator::merge`], read
+/// the per-episode tables and aggregates with [`Accumulator::compute`]. The state
+/// is per-episode sums and counts plus the eligible F* predictions, and serialises
+/// with [`Accumulator::to_bytes`].
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Accumulator {
+    config: Config,
+    episodes: BTreeMap<i64, EpisodeState>,
+}
+
+impl Accumulator {
+    /// An empty accumulator.
+    pub fn new(config: Config) -> Result<Self> {
+        config.validate()?;
+        Ok(Accumulator {
+            config,
+            episodes: BTreeMap::new(),
+        })
+    }
+
+    /// The accumulator's settings.
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// Number of episodes seen so far.
+    pub fn len(&self) -> usize {
+        self.episodes.len()
+    }
+
+    /// True before the first update.
+    pub fn is_empty(&self) -> bool {
+        self.episodes.is_empty()
+    }
+
+    /// Add one chunk of frames. On error the state is unchanged.
+    pub fn update(&mut self, chunk: &Chunk<'_>) -> Result<()> {
+        let partials = episode_partials(chunk, &self.config)?;
+        let fstar_name = chunk.names.fstar_reference;
+        for (id, p) in &partials {
+            if let Some(old) = self.episodes.get(id) {
+                check_reference(*id, old.reference, p.reference, fstar_name)?;
+            }
+        }
+        for (id, p) in partials {
+            self.episodes.entry(id).or_default().append(p);
+        }
+        Ok(())
+    }
+
+    /// Fold in another accumulator (a shard). Episodes present in both are
+    /// combined with `other`'s frames taken as later in time. On error the state
+    /// is unchanged.
+    pub fn merge(&mut self, other: &Accumulator) -> Result<()> {
+        if other.config != self.config {
+            return Err(Error::invalid(
+                "other",
+                format!("an accumulator with the same settings ({:?})", self.config),
+                format!("{:?}", other.config),
+            ));
+        }
+        for (id, p) in &other.episodes {
+            if let Some(old) = self.episodes.get(id) {
+                check_reference(*id, old.reference, p.reference, "other")?;
+            }
+        }
+        for (id, p) in &other.episodes {
+            self.episodes.entry(*id).or_default().append(p.clone());
+        }
+        Ok(())
+    }
+
+    /// Per-episode tables and aggregates of everything seen so far.
+    pub fn compute(&self) -> Report {
+        let mut report = Report {
+            episodes: self.episodes.keys().copied().collect(),
+            wrench: None,
+            deformation: None,
+            fstar: None,
+        };
+        for (&id, s) in &self.episodes {
+            if s.wrench_seen {
+                let t = report.wrench.get_or_insert_with(WrenchTable::default);
+                if s.wrench_frames == 0 {
+                    t.dropped.push(id);
+                } else {
+                    let n = s.wrench_frames as f64;
+                    t.episodes.push(id);
+                    t.frames.push(s.wrench_frames);
+                    t.mae.push(std::array::from_fn(|c| s.wrench[c].value() / n));
+                }
+            }
+            if s.deformation_seen {
+                let t = report
+                    .deformation
+                    .get_or_insert_with(DeformationTable::default);
+                if s.deformation_frames == 0 {
+                    t.dropped.push(id);
+                } else {
+                    t.episodes.push(id);
+                    t.frames.push(s.deformation_frames);
+                    t.mae
+                        .push(s.deformation.value() / s.deformation_frames as f64);
+                }
+            }
+            if s.fstar_seen {
+                let t = report.fstar.get_or_insert_with(FstarTable::default);
+                t.episodes.push(id);
+                t.prediction.push(median(&s.fstar_preds));
+                t.reference.push(s.reference.map_or(f64::NAN, f64::from));
+                t.eligible_frames.push(s.fstar_preds.len() as u64);
+            }
+        }
+        report
+    }
+}
+
+/// Median of `values` in f64 (mean of the middle two for an even count); NaN when empty.
+pub fn median(values: &[f32]) -> f64 {
+    if values.is_empty() {
+        return f64::NAN;
+    }
+    let mut v = values.to_vec();
+    v.sort_unstable_by(f32::total_cmp);
+    let m = v.len() / 2;
+    if v.len() % 2 == 1 {
+        f64::from(v[m])
+    } else {
+        (f64::from(v[m - 1]) + f64::from(v[m])) / 2.0
+    }
+}
+
+fn mean(values: impl ExactSizeIterator<Item = f64>) -> f64 {
+    let n = values.len();
+    if n == 0 {
+        return f64::NAN;
+    }
+    values.sum::<f64>() / n as f64
+}
+
+/// Per-episode wrench MAE (episodes that kept at least one frame, ascending ids).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct WrenchTable {
+    pub episodes: Vec<i64>,
+    /// Per episode, the MAE of `Fx, Fy, Fz, Mx, My, Mz`.
+    pub mae: Vec<[f64; 6]>,
+    /// Frames used per episode.
+    pub frames: Vec<u64>,
+    /// Ids of the episodes left with no frame after masking.
+    pub dropped: Vec<i64>,
+}
+
+impl WrenchTable {
+    /// The episode-averaged MAE per component (NaN when no episode is left).
+    pub fn mean(&self) -> [f64; 6] {
+        std::array::from_fn(|c| mean(self.mae.iter().map(|m| m[c])))
+    }
+}
+
+/// Per-episode deformation MAE (episodes that kept at least one frame).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DeformationTable {
+    pub episodes: Vec<i64>,
+    pub mae: Vec<f64>,
+    pub frames: Vec<u64>,
+    pub dropped: Vec<i64>,
+}
+
+impl DeformationTable {
+    /// The episode-averaged deformation MAE (NaN when no episode is left).
+    pub fn mean(&self) -> f64 {
+        mean(self.mae.iter().copied())
+    }
+}
+
+/// Per-episode F* prediction (median over eligible frames; NaN when none) and
+/// reference (NaN when none), for every episode given F* inputs.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct FstarTable {
+    pub episodes: Vec<i64>,
+    pub prediction: Vec<f64>,
+    pub reference: Vec<f64>,
+    pub eligible_frames: Vec<u64>,
+}
+
+/// Aggregated F* errors over the episodes with both a reference and a prediction.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FstarErrors {
+    /// Mean `|F̂* − F*|` (N); NaN when no episode qualifies.
+    pub mae: f64,
+    /// Mean `F̂* − F*` (N); negative = the model asks for stronger compression.
+    pub signed: f64,
+    /// Number of episodes averaged.
+    pub episodes: usize,
+}
+
+impl FstarTable {
+    /// Whether episode `i` has both a reference and at least one eligible frame.
+    pub fn used(&self, i: usize) -> bool {
+        self.prediction[i].is_finite() && self.reference[i].is_finite()
+    }
+
+    /// Signed error per episode (NaN where the episode is not used).
+    pub fn signed_errors(&self) -> Vec<f64> {
+        (0..self.episodes.len())
+            .map(|i| {
+                if self.used(i) {
+                    self.prediction[i] - self.reference[i]
+                } else {
+                    f64::NAN
+                }
+            })
+            .collect()
+    }
+
+    /// The aggregate errors.
+    pub fn errors(&self) -> FstarErrors {
+        let signed: Vec<f64> = self
+            .signed_errors()
+            .into_iter()
+            .filter(|v| v.is_finite())
+            .collect();
+        FstarErrors {
+            mae: mean(signed.iter().map(|v| v.abs())),
+            signed: mean(signed.iter().copied()),
+            episodes: signed.len(),
+        }
+    }
+}
+
+/// Everything an [`Accumulator`] has seen: all episode ids, and one table per
+/// metric whose inputs were given at least once.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Report {
+    pub episodes: Vec<i64>,
+    pub wrench: Option<WrenchTable>,
+    pub deformation: Option<DeformationTable>,
+    pub fstar: Option<FstarTable>,
+}
+
+/// Wrench MAE per episode (SPEC section 4) for one set of frames.
+pub fn wrench_mae(
+    pred: ArrayView2<'_, f32>,
+    target: ArrayView2<'_, f32>,
+    episode_index: &[i64],
+    mask: Option<&[bool]>,
+) -> Result<WrenchTable> {
+    let mut chunk = Chunk::new(episode_index, Names::ONE_SHOT);
+    chunk.wrench = Some((pred, target));
+    chunk.mask = mask;
+    let mut acc = Accumulator::new(Config::default())?;
+    acc.update(&chunk)?;
+    Ok(acc.compute().wrench.unwrap_or_default())
+}
+
+/// Deformation MAE per episode (SPEC section 4) for one set of frames.
+pub fn deformation_mae(
+    pred: ArrayViewD<'_, f32>,
+    target: ArrayViewD<'_, f32>,
+    episode_index: &[i64],
+    scale: Option<[f32; 3]>,
+    mask: Option<&[bool]>,
+) -> Result<DeformationTable> {
+    let mut chunk = Chunk::new(episode_index, Names::ONE_SHOT);
+    chunk.deformation = Some((pred, target));
+    chunk.mask = mask;
+    let mut acc = Accumulator::new(Config {
+        deformation_scale: scale,
+        ..Config::default()
+    })?;
+    acc.update(&chunk)?;
+    Ok(acc.compute().deformation.unwrap_or_default())
+}
+
+/// F* prediction/reference per episode (SPEC section 4) for one set of frames.
+///
+/// Eligible frames: `eligible` where given; else, where `fz` is given, the frames
+/// strictly before the episode's first `fz <= -contact_threshold` frame; else every frame.
+pub fn fstar_errors(
+    pred: &[f32],
+    reference: &[f32],
+    episode_index: &[i64],
+    eligible: Option<&[bool]>,
+    fz: Option<&[f32]>,
+    contact_threshold: f32,
+) -> Result<FstarTable> {
+    let mut chunk = Chunk::new(episode_index, Names::ONE_SHOT);
+    chunk.fstar = Some((pred, reference));
+    chunk.eligible = eligible;
+    chunk.fz = fz;
+    let mut acc = Accumulator::new(Config {
+        contact_threshold,
+        ..Config::default()
+    })?;
+    acc.update(&chunk)?;
+    Ok(acc.compute().fstar.unwrap_or_default())
+}
+
+/// The ablation's relative reduction `100 · (baseline − value) / baseline` (%).
+pub fn reduction_percent(baseline: f64, value: f64) -> Result<f64> {
+    if !baseline.is_finite() || baseline == 0.0 {
+        return Err(Error::invalid(
+            "baseline",
+            "a finite non-zero value",
+            baseline,
+        ));
+    }
+    if !value.is_finite() {
+        return Err(Error::invalid("value", "a finite value", value));
+    }
+    Ok(100.0 * (baseline - value) / baseline)
+}
+
+/// A per-frame input must have one entry per `episode_index` entry.
+fn check_len(name: &str, len: usize, n: usize) -> Result<()> {
+    if len == n {
+        return Ok(());
+    }
+    Err(Error::invalid(
+        name,
+        format!("length {n} (one entry per episode_index entry)"),
+        format!("length {len}"),
+    ))
+}
+
+fn check_view_shape(name: &str, shape: &[usize], n: usize, expected: &str) -> Result<()> {
+    if shape.first() != Some(&n) {
+        return Err(Error::invalid(
+            name,
+            format!("{expected} with {n} frames (one per episode_index entry)"),
+            format!("shape {shape:?}"),
+        ));
+    }
+    Ok(())
+}
+
+/// Validate a chunk against `config`, then build one partial state per episode.
+fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, EpisodeState)>> {
+    let names = chunk.names;
+    let n = chunk.episode_index.len();
+    if chunk.wrench.is_none() && chunk.deformation.is_none() && chunk.fstar.is_none() {
+        return Err(Error::invalid(
+            "inputs",
+            "wrench, deformation or F* predictions with their targets",
+            "none",
+        ));
+    }
+    let episodes = Episodes::for_frames(chunk.episode_index, n)?;
+    if let Some(m) = chunk.mask {
+        check_len("mask", m.len(), n)?;
+    }
+    let wrench = match &chunk.wrench {
+        None => None,
+        Some((p, t)) => {
+            for (name, v) in [(names.wrench_pred, p), (names.wrench_target, t)] {
+                if v.shape() != [n, 6] {
+                    return Err(Error::invalid(
+                        name,
+                        format!("shape [{n}, 6] (Fx, Fy, Fz, Mx, My, Mz per frame)"),
+                        format!("shape {:?}", v.shape()),
+                    ));
+                }
+            }
+            let (p, t) = (p.as_standard_layout(), t.as_standard_layout());
+            check_finite(names.wrench_pred, p.as_slice().unwrap_or(&[]))?;
+            check_finite(names.wrench_target, t.as_slice().unwrap_or(&[]))?;
+            Some((p, t))
+        }
+    };
+    let deformation = match &chunk.deformation {
+        None => None,
+        Some((p, t)) => Some(deformation_frame_errors(
+            p,
+            t,
+            n,
+            config.deformation_scale,
+            &names,
+        )?),
+    };
+    if let Some((p, r)) = chunk.fstar {
+        check_len(names.fstar_pred, p.len(), n)?;
+        check_len(names.fstar_reference, r.len(), n)?;
+        check_finite(names.fstar_pred, p)?;
+        if let Some(i) = r.iter().position(|v| v.is_infinite()) {
+            return Err(Error::invalid(
+                names.fstar_reference,
+                "finite values or NaN (no reference)",
+                format!("{} at index {i}", r[i]),
+            ));
+        }
+        match (chunk.eligible, chunk.fz) {
+            (Some(_), Some(_)) => {
+                return Err(Error::invalid(
+                    "eligible",
+                    "either eligible or fz (not both)",
+                    "both",
+                ))
+            }
+            (Some(e), None) => check_len("eligible", e.len(), n)?,
+            (None, Some(fz)) => {
+                check_len("fz", fz.len(), n)?;
+                check_finite("fz", fz)?;
+            }
+            (None, None) => {}
+        }
+    } else if chunk.eligible.is_some() || chunk.fz.is_some() {
+        return Err(Error::invalid(
+            "eligible",
+            "F* predictions and reference alongside eligible/fz",
+            "eligible or fz without them",
+        ));
+    }
+
+    let wrench_slices = wrench
+        .as_ref()
+        .map(|(p, t)| (p.as_slice().unwrap_or(&[]), t.as_slice().unwrap_or(&[])));
+    let threshold = -config.contact_threshold;
+    let build = |e: usize| -> Result<(i64, EpisodeState)> {
+        let id = episodes.ids()[e];
+        let frames = episodes.frames(e);
+        let keep = |i: usize| chunk.mask.is_none_or(|m| m[i]);
+        let mut s = EpisodeState::default();
+        if let Some((p, t)) = wrench_slices {
+            s.wrench_seen = true;
+            for &i in frames.iter().filter(|&&i| keep(i)) {
+                for c in 0..6 {
+                    let k = i * 6 + c;
+                    s.wrench[c].add((f64::from(p[k]) - f64::from(t[k])).abs());
+                }
+                s.wrench_frames += 1;
+            }
+        }
+        if let Some(errs) = &deformation {
+            s.deformation_seen = true;
+            for &i in frames.iter().filter(|&&i| keep(i)) {
+                s.deformation.add(errs[i]);
+                s.deformation_frames += 1;
+            }
+        }
+        if let Some((p, r)) = chunk.fstar {
+            s.fstar_seen = true;
+            for &i in frames {
+                if r[i].is_finite() {
+                    check_reference(id, s.reference, Some(r[i]), names.fstar_reference)?;
+                    s.reference = Some(r[i]);
+                }
+                let ok = match (chunk.eligible, chunk.fz) {
+                    (Some(el), _) => el[i],
+                    (None, Some(fz)) => {
+                        s.contact_seen |= fz[i] <= threshold;
+                        !s.contact_seen
+                    }
+                    (None, None) => true,
+                };
+                if ok {
+                    s.fstar_preds.push(p[i]);
+                }
+            }
+        }
+        Ok((id, s))
+    };
+    (0..episodes.len())
+        .into_par_iter()
+        .with_min_len(16)
+        .map(build)
+        .collect()
+}
+
+/// The error of one frame: mean over its values of `|p - t|`, each channel
+/// (`index % 3`) divided by `scale` where given. Summed in 12 lanes (4 per
+/// channel) in a fixed order, so the result depends only on the values.
+fn frame_error(p: &[f32], t: &[f32], scale: Option<[f32; 3]>) -> f64 {
+    const L: usize = 12;
+    let mut acc = [0f64; L];
+    let (pc, tc) = (p.chunks_exact(L), t.chunks_exact(L));
+    let (pr, tr) = (pc.remainder(), tc.remainder());
+    for (a, b) in pc.zip(tc) {
+        for j in 0..L {
+            acc[j] += (f64::from(a[j]) - f64::from(b[j])).abs();
+        }
+    }
+    for j in 0..pr.len() {
+        acc[j] += (f64::from(pr[j]) - f64::from(tr[j])).abs();
+    }
+    let ch: [f64; 3] = std::array::from_fn(|c| acc[c] + acc[c + 3] + acc[c + 6] + acc[c + 9]);
+    let total = match scale {
+        None => ch[0] + ch[1] + ch[2],
+        Some(s) => ch[0] / f64::from(s[0]) + ch[1] / f64::from(s[1]) + ch[2] / f64::from(s[2]),
+    };
+    total / p.len() as f64
+}
+
+/// Per-frame deformation errors, (N,). C-contiguous input is read in place;
+/// any other layout is read frame by frame in logical order (same numbers).
+fn deformation_frame_errors(
+    pred: &ArrayViewD<'_, f32>,
+    target: &ArrayViewD<'_, f32>,
+    n: usize,
+    scale: Option<[f32; 3]>,
+    names: &Names,
+) -> Result<Vec<f64>> {
+    let expected = "a (N, gh, gw, 3) or (N, G, 3) array";
+    for (name, v) in [
+        (names.deformation_pred, pred),
+        (names.deformation_target, target),
+    ] {
+        let shape = v.shape();
+        if !(shape.len() == 3 || shape.len() == 4) || shape.last() != Some(&3) {
+            return Err(Error::invalid(name, expected, format!("shape {shape:?}")));
+        }
+        check_view_shape(name, shape, n, expected)?;
+        if v.is_empty() {
+            return Err(Error::invalid(
+                name,
+                "at least one cell",
+                format!("shape {shape:?}"),
+            ));
+        }
+    }
+    if pred.shape() != target.shape() {
+        return Err(Error::invalid(
+            names.deformation_target,
+            format!("the shape of {} {:?}", names.deformation_pred, pred.shape()),
+            format!("shape {:?}", target.shape()),
+        ));
+    }
+    let k = pred.len() / n;
+    let (pw, tw) = (pred.as_slice(), target.as_slice());
+    let mut out = vec![0f64; n];
+    out.par_iter_mut()
+        .enumerate()
+        .with_min_len(64)
+        .for_each_init(
+            || (Vec::new(), Vec::new()),
+            |(bp, bt), (i, o)| {
+                let p = frame_slice(pw, pred, i, k, bp);
+                let t = frame_slice(tw, target, i, k, bt);
+                *o = frame_error(p, t, scale);
+            },
+        );
+    // A sum of |finite - finite| cannot overflow f64: a non-finite frame error
+    // means a non-finite input value. Find it for the message.
+    if let Some(i) = out.iter().position(|v| !v.is_finite()) {
+        for (name, v) in [
+            (names.deformation_pred, pred),
+            (names.deformation_target, target),
+        ] {
+            let frame = v.index_axis(Axis(0), i);
+            if let Some((j, x)) = frame.iter().enumerate().find(|(_, x)| !x.is_finite()) {
+                return Err(Error::invalid(
+                    name,
+                    "finite values",
+                    format!("{x} in frame {i} (flat cell-channel index {j})"),
+                ));
+            }
+        }
+    }
+    Ok(out)
+}
+
+fn frame_slice<'s>(
+    whole: Option<&'s [f32]>,
+    view: &ArrayViewD<'_, f32>,
+    i: usize,
+    k: usize,
+    buf: &'s mut Vec<f32>,
+) -> &'s [f32] {
+    match whole {
+        Some(s) => &s[i * k..(i + 1) * k],
+        None => {
+            buf.clear();
+            buf.extend(view.index_axis(Axis(0), i).iter().copied());
+            buf
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;
