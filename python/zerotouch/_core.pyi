@@ -4,7 +4,7 @@ from __future__ import annotations
 __version__: str
 
 # --- metrics ---
-from typing import Any
+from typing import Any, final
 
 
 def wrench_table(
@@ -24,6 +24,7 @@ def fstar_table(
 ) -> dict[str, Any]: ...
 def reduction_percent(baseline: float, value: float) -> float: ...
 
+@final
 class MetricsState:
     def __new__(
         cls, *, deformation_scale: Any = None, contact_threshold: float = 0.2
