@@ -37,7 +37,7 @@ from zerotouch import _core
 from zerotouch.errors import InvalidInputError
 
 if TYPE_CHECKING:
-    import pandas as pd
+    import pandas as pd  # type: ignore[import-untyped]
 
 __all__ = [
     "WRENCH_COMPONENTS",

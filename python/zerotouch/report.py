@@ -31,7 +31,7 @@ from zerotouch.metrics import (
 )
 
 if TYPE_CHECKING:
-    import pandas as pd
+    import pandas as pd  # type: ignore[import-untyped]
 
 __all__ = ["Table", "evaluate_split", "offline_table", "ablation_table"]
 
@@ -385,10 +385,10 @@ def ablation_table(
         raise InvalidInputError(
             f"component: expected one of {list(WRENCH_COMPONENTS)}, found {component!r}"
         )
-    items = (
+    items: list[tuple[str, AblationEntry, AblationEntry]] = (
         [(name, tv[0], tv[1]) for name, tv in rows.items()]
         if isinstance(rows, Mapping)
-        else [tuple(r) for r in rows]
+        else [(str(r[0]), r[1], r[2]) for r in rows]
     )
     if not items:
         raise InvalidInputError("rows: expected at least one model, found none")

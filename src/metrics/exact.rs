@@ -21,18 +21,17 @@ impl ExactSum {
 
     /// Add one finite term.
     pub fn add(&mut self, mut x: f64) {
+        // Branch-free form of Shewchuk's grow-expansion: the data-dependent
+        // branches (which operand is larger, whether the error is zero) become
+        // selects, and a zero error overwrites its slot instead of being skipped.
         let mut i = 0;
         for j in 0..self.partials.len() {
-            let mut y = self.partials[j];
-            if x.abs() < y.abs() {
-                std::mem::swap(&mut x, &mut y);
-            }
-            let hi = x + y;
-            let lo = y - (hi - x);
-            if lo != 0.0 {
-                self.partials[i] = lo;
-                i += 1;
-            }
+            let y = self.partials[j];
+            let (big, small) = if x.abs() < y.abs() { (y, x) } else { (x, y) };
+            let hi = big + small;
+            let lo = small - (hi - big);
+            self.partials[i] = lo;
+            i += usize::from(lo != 0.0);
             x = hi;
         }
         self.partials.truncate(i);
@@ -95,6 +94,124 @@ impl ExactSum {
     }
 }
 
+/// Bit position of 2^-1074 (the smallest subnormal) in [`BinSum`]'s fixed point.
+const OFFSET: i32 = 1074;
+/// 32-bit digits covering 2^-1074 .. 2^1024 plus carry room.
+const LIMBS: usize = 68;
+
+/// A fast exact accumulator for one batch of terms: a fixed-point
+/// "superaccumulator" of signed 64-bit limbs holding 32-bit digits. Adding a term
+/// is a few integer operations with no data-dependent loop; [`BinSum::flush_into`]
+/// moves the exact total into an [`ExactSum`]. Used for the many terms of one
+/// episode within one update, where [`ExactSum::add`] would be the bottleneck.
+#[derive(Debug, Clone)]
+pub struct BinSum {
+    limbs: [i64; LIMBS],
+    lo: usize,
+    hi: usize,
+    count: u32,
+}
+
+impl Default for BinSum {
+    fn default() -> Self {
+        BinSum {
+            limbs: [0; LIMBS],
+            lo: LIMBS,
+            hi: 0,
+            count: 0,
+        }
+    }
+}
+
+/// `2^p` for `p` in the normal range.
+fn pow2(p: i32) -> f64 {
+    f64::from_bits(((p + 1023) as u64) << 52)
+}
+
+/// `v * 2^p` computed exactly whenever the result is representable.
+fn scaled(v: f64, p: i32) -> f64 {
+    if p < -1022 {
+        v * pow2(p + 600) * pow2(-600)
+    } else if p > 1023 {
+        v * pow2(p - 600) * pow2(600)
+    } else {
+        v * pow2(p)
+    }
+}
+
+impl BinSum {
+    /// An empty accumulator.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Add one finite term (non-finite terms are ignored: callers check inputs).
+    #[inline]
+    pub fn add(&mut self, x: f64) {
+        let bits = x.to_bits();
+        let exp = ((bits >> 52) & 0x7ff) as i32;
+        if exp == 0x7ff {
+            return;
+        }
+        let frac = bits & ((1u64 << 52) - 1);
+        // x = ±m · 2^e with e >= -1074.
+        let (m, e) = if exp == 0 {
+            (frac, -1074)
+        } else {
+            (frac | (1u64 << 52), exp - 1075)
+        };
+        if m == 0 {
+            return;
+        }
+        let shift = (e + OFFSET) as u32;
+        let k = (shift / 32) as usize;
+        let v = u128::from(m) << (shift % 32);
+        let sign: i64 = if x < 0.0 { -1 } else { 1 };
+        self.limbs[k] += sign * (v & 0xffff_ffff) as i64;
+        self.limbs[k + 1] += sign * ((v >> 32) & 0xffff_ffff) as i64;
+        self.limbs[k + 2] += sign * (v >> 64) as i64;
+        self.lo = self.lo.min(k);
+        self.hi = self.hi.max(k + 2);
+        self.count += 1;
+        if self.count == 1 << 30 {
+            self.normalize();
+        }
+    }
+
+    /// Propagate carries so every limb but the top one is a 32-bit digit.
+    fn normalize(&mut self) {
+        for k in self.lo..self.hi.min(LIMBS - 1) {
+            let carry = self.limbs[k] >> 32;
+            self.limbs[k] -= carry << 32;
+            self.limbs[k + 1] += carry;
+        }
+        self.hi = (self.hi + 1).min(LIMBS - 1);
+        self.count = 0;
+    }
+
+    /// Add the exact total to `sum` and reset.
+    pub fn flush_into(&mut self, sum: &mut ExactSum) {
+        if self.lo <= self.hi {
+            for k in self.lo..=self.hi {
+                let c = self.limbs[k];
+                if c == 0 {
+                    continue;
+                }
+                let p = 32 * k as i32 - OFFSET;
+                // Both halves have <= 32 significant bits: exact in f64.
+                let (high, low) = (c >> 32, c & 0xffff_ffff);
+                if low != 0 {
+                    sum.add(scaled(low as f64, p));
+                }
+                if high != 0 {
+                    sum.add(scaled(high as f64, p + 32));
+                }
+            }
+        }
+        *self = BinSum::default();
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -114,7 +231,45 @@ mod tests {
         assert_eq!(t.value(), 1.0);
     }
 
+    #[test]
+    fn bins_cover_the_whole_range() {
+        let xs = [
+            f64::MAX / 4.0,
+            5e-324,
+            -1e-310,
+            1.0,
+            -3.5e300,
+            1e-300,
+            2.0f64.powi(-1022),
+        ];
+        let mut exact = ExactSum::new();
+        let mut bins = BinSum::new();
+        for &x in &xs {
+            exact.add(x);
+            bins.add(x);
+        }
+        let mut flushed = ExactSum::new();
+        bins.flush_into(&mut flushed);
+        assert_eq!(flushed.value().to_bits(), exact.value().to_bits());
+    }
+
     proptest! {
+        #[test]
+        fn bins_equal_exact_sum_over_wide_exponents(
+            xs in proptest::collection::vec((-1.0f64..1.0, -60i32..60), 0..80),
+        ) {
+            let mut exact = ExactSum::new();
+            let mut bins = BinSum::new();
+            for (m, e) in xs {
+                let x = m * 2f64.powi(e);
+                exact.add(x);
+                bins.add(x);
+            }
+            let mut flushed = ExactSum::new();
+            bins.flush_into(&mut flushed);
+            prop_assert_eq!(flushed.value().to_bits(), exact.value().to_bits());
+        }
+
         #[test]
         fn order_and_split_independent(
             xs in proptest::collection::vec(-1e6f64..1e6, 0..60),
@@ -130,6 +285,11 @@ mod tests {
             a.iter().for_each(|&x| right.add(x));
             left.merge(&right);
             prop_assert_eq!(whole.value().to_bits(), left.value().to_bits());
+            let mut bins = BinSum::new();
+            xs.iter().for_each(|&x| bins.add(x));
+            let mut flushed = ExactSum::new();
+            bins.flush_into(&mut flushed);
+            prop_assert_eq!(flushed.value().to_bits(), whole.value().to_bits());
             let rebuilt = ExactSum::from_partials(whole.partials());
             prop_assert_eq!(rebuilt.value().to_bits(), whole.value().to_bits());
         }

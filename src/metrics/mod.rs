@@ -28,7 +28,7 @@ use rayon::prelude::*;
 
 use crate::episodes::Episodes;
 use crate::error::{check_finite, Error, Result};
-use exact::ExactSum;
+use exact::{BinSum, ExactSum};
 
 /// Wrench component names, in SPEC order.
 pub const WRENCH_NAMES: [&str; 6] = ["Fx", "Fy", "Fz", "Mx", "My", "Mz"];
@@ -554,7 +554,9 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
                 if v.shape() != [n, 6] {
                     return Err(Error::invalid(
                         name,
-                        format!("shape [{n}, 6] (Fx, Fy, Fz, Mx, My, Mz for each episode_index frame)"),
+                        format!(
+                            "shape [{n}, 6] (Fx, Fy, Fz, Mx, My, Mz for each episode_index frame)"
+                        ),
                         format!("shape {:?}", v.shape()),
                     ));
                 }
@@ -620,20 +622,26 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
         let mut s = EpisodeState::default();
         if let Some((p, t)) = wrench_slices {
             s.wrench_seen = true;
+            let mut bins: [BinSum; 6] = Default::default();
             for &i in frames.iter().filter(|&&i| keep(i)) {
-                for c in 0..6 {
+                for (c, bin) in bins.iter_mut().enumerate() {
                     let k = i * 6 + c;
-                    s.wrench[c].add((f64::from(p[k]) - f64::from(t[k])).abs());
+                    bin.add((f64::from(p[k]) - f64::from(t[k])).abs());
                 }
                 s.wrench_frames += 1;
+            }
+            for (bin, sum) in bins.iter_mut().zip(&mut s.wrench) {
+                bin.flush_into(sum);
             }
         }
         if let Some(errs) = &deformation {
             s.deformation_seen = true;
+            let mut bin = BinSum::new();
             for &i in frames.iter().filter(|&&i| keep(i)) {
-                s.deformation.add(errs[i]);
+                bin.add(errs[i]);
                 s.deformation_frames += 1;
             }
+            bin.flush_into(&mut s.deformation);
         }
         if let Some((p, r)) = chunk.fstar {
             s.fstar_seen = true;
@@ -665,10 +673,12 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
 }
 
 /// The error of one frame: mean over its values of `|p - t|`, each channel
-/// (`index % 3`) divided by `scale` where given. Summed in 12 lanes (4 per
-/// channel) in a fixed order, so the result depends only on the values.
-fn frame_error(p: &[f32], t: &[f32], scale: Option<[f32; 3]>) -> f64 {
-    const L: usize = 12;
+/// (`index % 3`) divided by `scale` where given. Summed in 24 lanes (8 per
+/// channel) in a fixed order, so the result depends only on the values (and is
+/// the same on every instruction set).
+#[inline(always)]
+fn frame_error_lanes(p: &[f32], t: &[f32], scale: Option<[f32; 3]>) -> f64 {
+    const L: usize = 24;
     let mut acc = [0f64; L];
     let (pc, tc) = (p.chunks_exact(L), t.chunks_exact(L));
     let (pr, tr) = (pc.remainder(), tc.remainder());
@@ -680,12 +690,37 @@ fn frame_error(p: &[f32], t: &[f32], scale: Option<[f32; 3]>) -> f64 {
     for j in 0..pr.len() {
         acc[j] += (f64::from(pr[j]) - f64::from(tr[j])).abs();
     }
-    let ch: [f64; 3] = std::array::from_fn(|c| acc[c] + acc[c + 3] + acc[c + 6] + acc[c + 9]);
+    let ch: [f64; 3] = std::array::from_fn(|c| (c..L).step_by(3).map(|j| acc[j]).sum());
     let total = match scale {
         None => ch[0] + ch[1] + ch[2],
         Some(s) => ch[0] / f64::from(s[0]) + ch[1] / f64::from(s[1]) + ch[2] / f64::from(s[2]),
     };
     total / p.len() as f64
+}
+
+type FrameKernel = fn(&[f32], &[f32], Option<[f32; 3]>) -> f64;
+
+fn frame_error_generic(p: &[f32], t: &[f32], scale: Option<[f32; 3]>) -> f64 {
+    frame_error_lanes(p, t, scale)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn frame_error_avx2(p: &[f32], t: &[f32], scale: Option<[f32; 3]>) -> f64 {
+    frame_error_lanes(p, t, scale)
+}
+
+/// The fastest frame kernel this CPU supports (all give identical results:
+/// the same lane-wise operations, only wider registers).
+fn frame_kernel() -> FrameKernel {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 is available on this CPU (checked just above).
+            return |p, t, s| unsafe { frame_error_avx2(p, t, s) };
+        }
+    }
+    frame_error_generic
 }
 
 /// Per-frame deformation errors, (N,). C-contiguous input is read in place;
@@ -724,6 +759,7 @@ fn deformation_frame_errors(
     }
     let k = pred.len() / n;
     let (pw, tw) = (pred.as_slice(), target.as_slice());
+    let kernel = frame_kernel();
     let mut out = vec![0f64; n];
     out.par_iter_mut()
         .enumerate()
@@ -733,7 +769,7 @@ fn deformation_frame_errors(
             |(bp, bt), (i, o)| {
                 let p = frame_slice(pw, pred, i, k, bp);
                 let t = frame_slice(tw, target, i, k, bt);
-                *o = frame_error(p, t, scale);
+                *o = kernel(p, t, scale);
             },
         );
     // A sum of |finite - finite| cannot overflow f64: a non-finite frame error

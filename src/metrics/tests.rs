@@ -180,3 +180,27 @@ proptest! {
         prop_assert_eq!(format!("{:?}", round.compute()), format!("{:?}", one.compute()));
     }
 }
+
+#[test]
+fn frame_kernels_agree_bit_for_bit() {
+    let p: Vec<f32> = (0..1299)
+        .map(|i| ((i * 37 % 101) as f32 - 50.0) * 0.013)
+        .collect();
+    let t: Vec<f32> = (0..1299)
+        .map(|i| ((i * 11 % 89) as f32 - 40.0) * 0.021)
+        .collect();
+    for scale in [None, Some([0.5, 2.0, 3.0])] {
+        let fast = frame_kernel()(&p, &t, scale);
+        assert_eq!(fast.to_bits(), frame_error_generic(&p, &t, scale).to_bits());
+        // Against a plain sequential sum (a different order: equal to rounding).
+        let s = scale.unwrap_or([1.0; 3]);
+        let plain: f64 = p
+            .iter()
+            .zip(&t)
+            .enumerate()
+            .map(|(i, (a, b))| (f64::from(*a) - f64::from(*b)).abs() / f64::from(s[i % 3]))
+            .sum::<f64>()
+            / p.len() as f64;
+        assert!((fast - plain).abs() < 1e-12 * plain.abs());
+    }
+}
