@@ -142,6 +142,14 @@ def _fstar_summary(d: Mapping[str, Any]) -> dict[str, float | int]:
     return {"mae": float(d["mae"]), "signed": float(d["signed"]), "episodes": int(d["episodes"])}
 
 
+def _fstar_core(
+    pred_fstar: Any, reference: Any, episode_index: Any, eligible: Any, fz: Any, threshold: float
+) -> Mapping[str, Any]:
+    return _core.fstar_table(  # type: ignore[no-any-return]
+        pred_fstar, reference, episode_index, eligible=eligible, fz=fz, contact_threshold=threshold
+    )["fstar"]
+
+
 def wrench_per_episode(
     pred: Any, target: Any, episode_index: Any, *, mask: Any = None
 ) -> EpisodeTable:
@@ -248,15 +256,8 @@ def fstar_per_episode(
         An :class:`EpisodeTable` with one row per episode and columns
         ``prediction``, ``reference``, ``abs_error``, ``signed_error``.
     """
-    d = _core.fstar_table(
-        pred_fstar,
-        reference,
-        episode_index,
-        eligible=eligible,
-        fz=fz,
-        contact_threshold=contact_threshold,
-    )
-    return _fstar_table(d["fstar"])
+    d = _fstar_core(pred_fstar, reference, episode_index, eligible, fz, contact_threshold)
+    return _fstar_table(d)
 
 
 def fstar_errors(
@@ -294,15 +295,8 @@ def fstar_errors(
         ``n`` episodes with a reference and at least one eligible frame (NaN
         errors when ``n == 0``).
     """
-    d = _core.fstar_table(
-        pred_fstar,
-        reference,
-        episode_index,
-        eligible=eligible,
-        fz=fz,
-        contact_threshold=contact_threshold,
-    )
-    return _fstar_summary(d["fstar"])
+    d = _fstar_core(pred_fstar, reference, episode_index, eligible, fz, contact_threshold)
+    return _fstar_summary(d)
 
 
 def reduction_percent(baseline: float, value: float) -> float:

@@ -107,8 +107,6 @@ const LIMBS: usize = 68;
 #[derive(Debug, Clone)]
 pub struct BinSum {
     limbs: [i64; LIMBS],
-    lo: usize,
-    hi: usize,
     count: u32,
 }
 
@@ -116,8 +114,6 @@ impl Default for BinSum {
     fn default() -> Self {
         BinSum {
             limbs: [0; LIMBS],
-            lo: LIMBS,
-            hi: 0,
             count: 0,
         }
     }
@@ -170,8 +166,6 @@ impl BinSum {
         self.limbs[k] += sign * (v & 0xffff_ffff) as i64;
         self.limbs[k + 1] += sign * ((v >> 32) & 0xffff_ffff) as i64;
         self.limbs[k + 2] += sign * (v >> 64) as i64;
-        self.lo = self.lo.min(k);
-        self.hi = self.hi.max(k + 2);
         self.count += 1;
         if self.count == 1 << 30 {
             self.normalize();
@@ -180,35 +174,35 @@ impl BinSum {
 
     /// Propagate carries so every limb but the top one is a 32-bit digit.
     fn normalize(&mut self) {
-        for k in self.lo..self.hi.min(LIMBS - 1) {
+        for k in 0..LIMBS - 1 {
             let carry = self.limbs[k] >> 32;
             self.limbs[k] -= carry << 32;
             self.limbs[k + 1] += carry;
         }
-        self.hi = (self.hi + 1).min(LIMBS - 1);
         self.count = 0;
     }
 
     /// Add the exact total to `sum` and reset.
     pub fn flush_into(&mut self, sum: &mut ExactSum) {
-        if self.lo <= self.hi {
-            for k in self.lo..=self.hi {
-                let c = self.limbs[k];
-                if c == 0 {
-                    continue;
-                }
-                let p = 32 * k as i32 - OFFSET;
-                // Both halves have <= 32 significant bits: exact in f64.
-                let (high, low) = (c >> 32, c & 0xffff_ffff);
-                if low != 0 {
-                    sum.add(scaled(low as f64, p));
-                }
-                if high != 0 {
-                    sum.add(scaled(high as f64, p + 32));
-                }
-            }
+        if self.count == 0 && self.limbs.iter().all(|&c| c == 0) {
+            return;
         }
-        *self = BinSum::default();
+        for (k, c) in self.limbs.iter_mut().enumerate() {
+            if *c == 0 {
+                continue;
+            }
+            let p = 32 * k as i32 - OFFSET;
+            // Both halves have <= 32 significant bits: exact in f64.
+            let (high, low) = (*c >> 32, *c & 0xffff_ffff);
+            if low != 0 {
+                sum.add(scaled(low as f64, p));
+            }
+            if high != 0 {
+                sum.add(scaled(high as f64, p + 32));
+            }
+            *c = 0;
+        }
+        self.count = 0;
     }
 }
 

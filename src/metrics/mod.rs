@@ -27,7 +27,7 @@ use ndarray::{ArrayView2, ArrayViewD, Axis};
 use rayon::prelude::*;
 
 use crate::episodes::Episodes;
-use crate::error::{check_finite, Error, Result};
+use crate::error::{Error, Result};
 use exact::{BinSum, ExactSum};
 
 /// Wrench component names, in SPEC order.
@@ -507,6 +507,21 @@ pub fn reduction_percent(baseline: f64, value: f64) -> Result<f64> {
         return Err(Error::invalid("value", "a finite value", value));
     }
     Ok(100.0 * (baseline - value) / baseline)
+}
+
+/// Every value finite? A branch-free scan (vectorised); the slow, precise
+/// [`crate::error::check_finite`] runs only to word the error.
+fn check_finite(name: &str, values: &[f32]) -> Result<()> {
+    let bad = values.chunks(4096).any(|c| {
+        c.iter().fold(false, |acc, v| {
+            acc | (v.to_bits() & 0x7f80_0000 == 0x7f80_0000)
+        })
+    });
+    if bad {
+        crate::error::check_finite(name, values)
+    } else {
+        Ok(())
+    }
 }
 
 /// A per-frame input must have one entry per `episode_index` entry.
