@@ -4,10 +4,12 @@ Workload: 200k frames in ~2000 episodes (sorted ids, the layout of a recorded
 dataset and numpy's best case): wrench (N, 6), deformation (N, 18, 24, 3) with a
 per-channel scale, and F* with pre-contact eligibility from fz; all float32.
 
-Each implementation runs in its own subprocess that builds the same seeded data,
-so peak memory is measured honestly: the peak RSS (``VmHWM``, reset once the
-inputs exist) minus the RSS at that point (numpy's temporaries included). For numpy, tracemalloc's
-peak of one call is printed as well. Times are medians of ``--repeats`` runs.
+Times: the implementations run interleaved, repeat by repeat, in one process on
+the same data (medians of ``--repeats``). Memory: each implementation runs once in
+its own subprocess that builds the same seeded data, so peak memory is measured
+honestly: the peak RSS (``VmHWM``, reset once the inputs exist) minus the RSS at
+that point (numpy's temporaries included). For numpy, tracemalloc's peak of one
+call is printed as well.
 
     python benches/bench_metrics.py [--frames 200000] [--episodes 2000] [--repeats 5]
 """
@@ -110,16 +112,13 @@ def np_fstar(pred: np.ndarray, ref: np.ndarray, ep: np.ndarray, fz: np.ndarray) 
 
 
 # ------------------------------------------------------------------ runners
-def run_impl(name: str, frames: int, episodes: int, repeats: int) -> dict[str, object]:
-    d = make_data(frames, episodes)
+def make_calls(name: str, d: dict[str, np.ndarray]) -> dict[str, object]:
+    """The metric calls of one implementation over the data ``d``."""
     if name == "zerotouch":
         from zerotouch import metrics as m
         from zerotouch.report import evaluate_split
 
-        m.wrench_mae(d["wp"][:10], d["wt"][:10], d["ep"][:10])  # start the thread pool
-    base_kb = _reset_peak()
-    if name == "zerotouch":
-        calls = {
+        return {
             "wrench": lambda: m.wrench_mae(d["wp"], d["wt"], d["ep"]),
             "deformation": lambda: m.deformation_mae(d["dp"], d["dt"], d["ep"], scale=SCALE),
             "fstar": lambda: m.fstar_errors(d["fp"], d["ref"], d["ep"], fz=d["fz"]),
@@ -135,24 +134,48 @@ def run_impl(name: str, frames: int, episodes: int, repeats: int) -> dict[str, o
                 fz=d["fz"],
             ),
         }
-    else:
-        chunk = None if name == "numpy" else 2048
-        calls = {
-            "wrench": lambda: np_wrench(d["wp"], d["wt"], d["ep"]),
-            "deformation": lambda: np_deformation(d["dp"], d["dt"], d["ep"], chunk),
-            "fstar": lambda: np_fstar(d["fp"], d["ref"], d["ep"], d["fz"]),
-        }
-    out: dict[str, object] = {"times": {}, "values": {}}
-    for key, call in calls.items():
-        value = call()  # warm-up
-        ts = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            call()
-            ts.append(time.perf_counter() - t0)
-        out["times"][key] = float(np.median(ts))  # type: ignore[index]
-        out["values"][key] = _plain(value)  # type: ignore[index]
-    out["peak_extra_mb"] = (_peak_kb() - base_kb) / 1024
+    chunk = None if name == "numpy" else 2048
+    return {
+        "wrench": lambda: np_wrench(d["wp"], d["wt"], d["ep"]),
+        "deformation": lambda: np_deformation(d["dp"], d["dt"], d["ep"], chunk),
+        "fstar": lambda: np_fstar(d["fp"], d["ref"], d["ep"], d["fz"]),
+    }
+
+
+IMPLS = ("zerotouch", "numpy", "numpy-chunked")
+
+
+def run_times(frames: int, episodes: int, repeats: int) -> dict[str, dict[str, object]]:
+    """Median times, the implementations interleaved repeat by repeat so that
+    they share the machine's (noisy) conditions; plus each one's result."""
+    d = make_data(frames, episodes)
+    calls = {impl: make_calls(impl, d) for impl in IMPLS}
+    times: dict[str, dict[str, list[float]]] = {i: {k: [] for k in calls[i]} for i in IMPLS}
+    values = {i: {k: _plain(c()) for k, c in calls[i].items()} for i in IMPLS}  # warm-up
+    for _ in range(repeats):
+        for impl in IMPLS:
+            for key, call in calls[impl].items():
+                t0 = time.perf_counter()
+                call()
+                times[impl][key].append(time.perf_counter() - t0)
+    return {
+        i: {"times": {k: float(np.median(v)) for k, v in times[i].items()}, "values": values[i]}
+        for i in IMPLS
+    }
+
+
+def run_memory(name: str, frames: int, episodes: int) -> dict[str, float]:
+    """Peak memory of one call of every metric, in a fresh process."""
+    d = make_data(frames, episodes)
+    calls = make_calls(name, d)
+    if name == "zerotouch":
+        from zerotouch import metrics as m
+
+        m.wrench_mae(d["wp"][:10], d["wt"][:10], d["ep"][:10])  # start the thread pool
+    base_kb = _reset_peak()
+    for call in calls.values():
+        call()
+    out = {"peak_extra_mb": (_peak_kb() - base_kb) / 1024}
     if name != "zerotouch":
         tracemalloc.start()
         for call in calls.values():
@@ -210,15 +233,16 @@ def main() -> None:
     ap.add_argument("--impl", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.impl:
-        print(json.dumps(run_impl(args.impl, args.frames, args.episodes, args.repeats)))
+        print(json.dumps(run_memory(args.impl, args.frames, args.episodes)))
         return
-    res = {}
-    for impl in ("zerotouch", "numpy", "numpy-chunked"):
+    res = run_times(args.frames, args.episodes, args.repeats)
+    for impl in IMPLS:
         cmd = [sys.executable, __file__, "--impl", impl, "--frames", str(args.frames),
-               "--episodes", str(args.episodes), "--repeats", str(args.repeats)]
-        res[impl] = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
+               "--episodes", str(args.episodes)]
+        out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+        res[impl].update(json.loads(out))
     zt, np_full, np_chunk = res["zerotouch"], res["numpy"], res["numpy-chunked"]
-    print(f"{args.frames} frames, {args.episodes} episodes, median of {args.repeats}\n")
+    print(f"{args.frames} frames, {args.episodes} episodes, median of {args.repeats} interleaved repeats\n")
     print(f"{'metric':<16}{'zerotouch [s]':>14}{'numpy [s]':>12}{'numpy chunked [s]':>19}{'speed-up':>10}")
     total_zt = total_np = 0.0
     for key in ("wrench", "deformation", "fstar"):
