@@ -6,6 +6,12 @@
 //! depend on the order of the terms nor on how they were split between
 //! accumulators that were later merged. That is what makes chunked and sharded
 //! metric accumulation give exactly the numbers of one pass.
+//!
+//! Within one update the many terms of an episode go first through
+//! [`CheckedSum`] (a plain sum that detects whether it rounded; for errors of
+//! float32 data it does not) and, only when that fails, through [`BinSum`] (a
+//! fixed-point superaccumulator); either way one exact value reaches the
+//! episode's [`ExactSum`].
 
 /// A correctly rounded running sum of finite `f64` terms.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -206,6 +212,75 @@ impl BinSum {
     }
 }
 
+/// A plain `f64` running sum of non-negative terms that knows whether it is
+/// exact: every term is a multiple of `2^min_lsb`, so (all terms being >= 0) every
+/// partial sum is too and is at most the total; if the total spans no more than
+/// 53 bits above `2^min_lsb`, no addition rounded. That is the usual case for
+/// errors of float32 data, and then the sum costs one addition per term.
+#[derive(Debug, Clone, Copy)]
+pub struct CheckedSum {
+    sum: f64,
+    min_lsb: i32,
+    non_negative: bool,
+}
+
+impl Default for CheckedSum {
+    fn default() -> Self {
+        CheckedSum {
+            sum: 0.0,
+            min_lsb: i32::MAX,
+            non_negative: true,
+        }
+    }
+}
+
+/// `(m, e)` with `x = ±m · 2^e` (`m` the 53-bit significand, 0 for zero).
+#[inline]
+fn decompose(x: f64) -> (u64, i32) {
+    let bits = x.to_bits();
+    let exp = ((bits >> 52) & 0x7ff) as i32;
+    let frac = bits & ((1u64 << 52) - 1);
+    if exp == 0 {
+        (frac, -1074)
+    } else {
+        (frac | (1u64 << 52), exp - 1075)
+    }
+}
+
+impl CheckedSum {
+    /// An empty sum.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Add one finite term.
+    #[inline]
+    pub fn add(&mut self, x: f64) {
+        let (m, e) = decompose(x);
+        let lsb = if m == 0 {
+            i32::MAX
+        } else {
+            m.trailing_zeros() as i32 + e
+        };
+        self.min_lsb = self.min_lsb.min(lsb);
+        self.non_negative &= x >= 0.0;
+        self.sum += x;
+    }
+
+    /// The sum, if no addition rounded (else `None`: sum the terms exactly instead).
+    pub fn exact(&self) -> Option<f64> {
+        if !self.non_negative || !self.sum.is_finite() {
+            return None;
+        }
+        if self.sum == 0.0 {
+            return Some(0.0);
+        }
+        let (m, e) = decompose(self.sum);
+        let msb = 63 - m.leading_zeros() as i32 + e;
+        (msb - self.min_lsb < 53).then_some(self.sum)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -248,6 +323,33 @@ mod tests {
     }
 
     proptest! {
+        #[test]
+        fn checked_sum_is_exact_when_it_says_so(
+            xs in proptest::collection::vec((0.0f64..1.0, -70i32..70), 0..80),
+            f32_terms in proptest::collection::vec((-(1i32 << 20)..1 << 20, -(1i32 << 20)..1 << 20), 0..300),
+        ) {
+            let mut exact = ExactSum::new();
+            let mut checked = CheckedSum::new();
+            for (m, e) in xs {
+                let x = m * 2f64.powi(e);
+                exact.add(x);
+                checked.add(x);
+            }
+            if let Some(v) = checked.exact() {
+                prop_assert_eq!(v.to_bits(), exact.value().to_bits());
+            }
+            // Errors of float32 data (here on a 2^-17 grid): the fast path applies.
+            let mut exact = ExactSum::new();
+            let mut checked = CheckedSum::new();
+            for (a, b) in f32_terms {
+                let (a, b) = (a as f32 / 131072.0, b as f32 / 131072.0);
+                let x = (f64::from(a) - f64::from(b)).abs();
+                exact.add(x);
+                checked.add(x);
+            }
+            prop_assert_eq!(checked.exact().map(f64::to_bits), Some(exact.value().to_bits()));
+        }
+
         #[test]
         fn bins_equal_exact_sum_over_wide_exponents(
             xs in proptest::collection::vec((-1.0f64..1.0, -60i32..60), 0..80),

@@ -28,7 +28,7 @@ use rayon::prelude::*;
 
 use crate::episodes::Episodes;
 use crate::error::{Error, Result};
-use exact::{BinSum, ExactSum};
+use exact::{BinSum, CheckedSum, ExactSum};
 
 /// Wrench component names, in SPEC order.
 pub const WRENCH_NAMES: [&str; 6] = ["Fx", "Fy", "Fz", "Mx", "My", "Mz"];
@@ -637,26 +637,32 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
         let mut s = EpisodeState::default();
         if let Some((p, t)) = wrench_slices {
             s.wrench_seen = true;
-            let mut bins: [BinSum; 6] = Default::default();
+            let term =
+                |i: usize, c: usize| (f64::from(p[i * 6 + c]) - f64::from(t[i * 6 + c])).abs();
+            let mut sums = [CheckedSum::new(); 6];
             for &i in frames.iter().filter(|&&i| keep(i)) {
-                for (c, bin) in bins.iter_mut().enumerate() {
-                    let k = i * 6 + c;
-                    bin.add((f64::from(p[k]) - f64::from(t[k])).abs());
+                for (c, sum) in sums.iter_mut().enumerate() {
+                    sum.add(term(i, c));
                 }
                 s.wrench_frames += 1;
             }
-            for (bin, sum) in bins.iter_mut().zip(&mut s.wrench) {
-                bin.flush_into(sum);
+            for (c, (fast, total)) in sums.iter().zip(&mut s.wrench).enumerate() {
+                exact_total(
+                    fast,
+                    total,
+                    frames.iter().filter(|&&i| keep(i)).map(|&i| term(i, c)),
+                );
             }
         }
         if let Some(errs) = &deformation {
             s.deformation_seen = true;
-            let mut bin = BinSum::new();
+            let mut fast = CheckedSum::new();
             for &i in frames.iter().filter(|&&i| keep(i)) {
-                bin.add(errs[i]);
+                fast.add(errs[i]);
                 s.deformation_frames += 1;
             }
-            bin.flush_into(&mut s.deformation);
+            let terms = frames.iter().filter(|&&i| keep(i)).map(|&i| errs[i]);
+            exact_total(&fast, &mut s.deformation, terms);
         }
         if let Some((p, r)) = chunk.fstar {
             s.fstar_seen = true;
@@ -685,6 +691,19 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
         .with_min_len(16)
         .map(build)
         .collect()
+}
+
+/// Add the exact total of `terms` to `total`: the plain sum `fast` when it is
+/// exact (the usual case), else the terms again through the exact bins.
+fn exact_total(fast: &CheckedSum, total: &mut ExactSum, terms: impl Iterator<Item = f64>) {
+    match fast.exact() {
+        Some(v) => total.add(v),
+        None => {
+            let mut bin = BinSum::new();
+            terms.for_each(|x| bin.add(x));
+            bin.flush_into(total);
+        }
+    }
 }
 
 /// The error of one frame: mean over its values of `|p - t|`, each channel
