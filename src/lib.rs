@@ -12,6 +12,7 @@
 pub mod episodes;
 pub mod error;
 pub mod labels;
+pub mod metrics;
 
 pub use error::{Error, Result};
 

@@ -11,6 +11,7 @@ use crate::error::Error;
 
 pub(crate) mod convert;
 mod labels;
+mod metrics;
 
 /// Map a crate [`Error`] to the Python exception classes defined in
 /// `zerotouch/errors.py` (all subclasses of `zerotouch.ZeroTouchError`).
@@ -45,5 +46,6 @@ impl From<Error> for PyErr {
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     labels::register(m)?;
+    metrics::register(m)?;
     Ok(())
 }
