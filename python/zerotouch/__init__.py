@@ -13,8 +13,7 @@ A Rust core with a numpy-in/numpy-out Python face for the ZeroTouch method:
 
 from __future__ import annotations
 
-from zerotouch import _core, labels, synthetic
-from zerotouch import _core, metrics, report
+from zerotouch import _core, labels, metrics, report, synthetic
 from zerotouch.errors import (
     CheckpointError,
     CheckpointNotFoundError,

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Any, final
 
 import numpy as np
 import numpy.typing as npt
@@ -39,7 +40,6 @@ def precontact_mask(
     contact: npt.ArrayLike | None = None,
 ) -> npt.NDArray[np.bool_]: ...
 # --- metrics ---
-from typing import Any, final
 
 
 def wrench_table(
