@@ -11,6 +11,7 @@
 
 pub mod episodes;
 pub mod error;
+pub mod model;
 
 pub use error::{Error, Result};
 

@@ -1,0 +1,534 @@
+//! The decoder's weights and its forward pass for one sample (SPEC section 2).
+
+use super::checkpoint::VarBuilder;
+use super::config::{Config, Variant};
+use super::layers::{attention_rows, gelu_inplace, sigmoid, LayerNorm, Linear, Strided};
+use super::workspace::{none, sized, Exec, Workspace};
+use crate::error::Result;
+
+fn linear(vb: &VarBuilder<'_, '_>, outputs: usize, inputs: usize) -> Result<Linear> {
+    let weight = vb.get("weight", &[outputs, inputs])?;
+    let bias = vb.get("bias", &[outputs])?;
+    Ok(Linear::new(&weight, bias, outputs, inputs))
+}
+
+fn layer_norm(vb: &VarBuilder<'_, '_>, dim: usize, eps: f64) -> Result<LayerNorm> {
+    Ok(LayerNorm {
+        weight: vb.get("weight", &[dim])?,
+        bias: vb.get("bias", &[dim])?,
+        eps: eps as f32,
+    })
+}
+
+/// Training-set normalisation statistics (`norm.*`).
+pub struct Normalization {
+    pub state_mean: Vec<f32>,
+    pub state_std: Vec<f32>,
+    pub wrench_mean: Vec<f32>,
+    pub wrench_std: Vec<f32>,
+    pub fstar_mean: f32,
+    pub fstar_std: f32,
+    pub deform_scale: Vec<f32>,
+}
+
+/// One pre-LN decoder block: self-attention, cross-attention to the visual
+/// memory, MLP.
+pub struct Block {
+    pub norm1: LayerNorm,
+    pub norm2: LayerNorm,
+    pub norm3: LayerNorm,
+    pub qkv: Linear,
+    pub self_proj: Linear,
+    pub cross_q: Linear,
+    pub cross_kv: Linear,
+    pub cross_proj: Linear,
+    pub fc1: Linear,
+    pub fc2: Linear,
+}
+
+/// The FiLM-conditioned cross-attention decoder of the attention variants.
+pub struct AttentionDecoder {
+    pub vis_norm: LayerNorm,
+    pub film: Linear,
+    pub blocks: Vec<Block>,
+    pub final_norm: LayerNorm,
+    pub dense_head: Option<(Linear, Linear)>,
+    /// The tokens after block 0's self-attention, and block 0's cross-attention
+    /// queries. Both depend only on the weights (the queries and wrench token are
+    /// the same for every input), so they are computed once at load time.
+    pub x_after_self0: Vec<f32>,
+    pub q0: Vec<f32>,
+}
+
+/// All weights of a decoder, laid out for the forward pass.
+pub struct Model {
+    pub config: Config,
+    pub norm: Normalization,
+    pub state_fc0: Linear,
+    pub state_fc2: Linear,
+    pub vis_proj: Option<Linear>,
+    pub decoder: Option<AttentionDecoder>,
+    pub latent: Linear,
+    pub wrench_head: Linear,
+    pub fstar_head: Linear,
+}
+
+/// Where one sample's outputs go (empty slices for outputs not produced).
+pub struct SampleOut<'a> {
+    pub deformation: &'a mut [f32],
+    pub contact: &'a mut [f32],
+    pub wrench: &'a mut [f32],
+    pub fstar: &'a mut [f32],
+    pub latent: &'a mut [f32],
+    pub attention: &'a mut [f32],
+}
+
+impl Block {
+    fn load(vb: &VarBuilder<'_, '_>, c: &Config) -> Result<Block> {
+        let (d, r, eps) = (c.dim, c.mlp_hidden(), c.layer_norm_eps);
+        Ok(Block {
+            norm1: layer_norm(&vb.pp("norm1"), d, eps)?,
+            norm2: layer_norm(&vb.pp("norm2"), d, eps)?,
+            norm3: layer_norm(&vb.pp("norm3"), d, eps)?,
+            qkv: linear(&vb.pp("self_attn.qkv"), 3 * d, d)?,
+            self_proj: linear(&vb.pp("self_attn.proj"), d, d)?,
+            cross_q: linear(&vb.pp("cross_attn.q"), d, d)?,
+            cross_kv: linear(&vb.pp("cross_attn.kv"), 2 * d, d)?,
+            cross_proj: linear(&vb.pp("cross_attn.proj"), d, d)?,
+            fc1: linear(&vb.pp("mlp.fc1"), r, d)?,
+            fc2: linear(&vb.pp("mlp.fc2"), d, r)?,
+        })
+    }
+
+    /// `x += Lin_proj(MHA(split(Lin_qkv(LN_norm1(x)), [D, D, D])))`
+    fn self_attention(&self, exec: Exec, heads: usize, t: usize, ws: &mut Workspace) {
+        let d = self.qkv.inputs;
+        let x = sized(&mut ws.x, t * d);
+        let qkv = sized(&mut ws.qkv, t * 3 * d);
+        norm_linear(
+            exec,
+            &self.norm1,
+            &self.qkv,
+            x,
+            t,
+            sized(&mut ws.h, t * d),
+            qkv,
+            false,
+        );
+        let o = sized(&mut ws.o, t * d);
+        let scores = sized(&mut ws.scores, t * t);
+        let (q, k, v) = (
+            Strided {
+                data: qkv,
+                stride: 3 * d,
+            },
+            Strided {
+                data: &qkv[d..],
+                stride: 3 * d,
+            },
+            Strided {
+                data: &qkv[2 * d..],
+                stride: 3 * d,
+            },
+        );
+        mha(exec, q, k, v, t, t, heads, o, scores, None);
+        linear_residual(exec, &self.self_proj, o, t, x);
+    }
+
+    /// `q = Lin_cross_attn.q(LN_norm2(x))`
+    fn cross_query(&self, exec: Exec, x: &[f32], t: usize, h: &mut [f32], q: &mut [f32]) {
+        norm_linear(exec, &self.norm2, &self.cross_q, x, t, h, q, false);
+    }
+
+    /// `k, v = split(Lin_kv(m), [D, D]); x += Lin_proj(MHA(q, k, v))`; the
+    /// head-averaged weights go to `map` when it is non-empty.
+    #[allow(clippy::too_many_arguments)]
+    fn cross_attention(
+        &self,
+        exec: Exec,
+        heads: usize,
+        t: usize,
+        n: usize,
+        q: &[f32],
+        ws: &mut Workspace,
+        map: Option<&mut [f32]>,
+    ) {
+        let d = self.cross_q.outputs;
+        let memory = sized(&mut ws.memory, n * d);
+        let kv = sized(&mut ws.kv, n * 2 * d);
+        exec.rows(n, (kv, 2 * d), none(), none(), |r, kv, _, _| {
+            self.cross_kv
+                .forward(&memory[r.start * d..r.end * d], r.len(), kv, false)
+        });
+        let o = sized(&mut ws.o, t * d);
+        let scores = sized(&mut ws.scores, t * n);
+        let (k, v) = (
+            Strided {
+                data: kv,
+                stride: 2 * d,
+            },
+            Strided {
+                data: &kv[d..],
+                stride: 2 * d,
+            },
+        );
+        mha(
+            exec,
+            Strided { data: q, stride: d },
+            k,
+            v,
+            t,
+            n,
+            heads,
+            o,
+            scores,
+            map,
+        );
+        linear_residual(exec, &self.cross_proj, o, t, sized(&mut ws.x, t * d));
+    }
+
+    /// `x += Lin_fc2(GELU(Lin_fc1(LN_norm3(x))))`
+    fn mlp(&self, exec: Exec, t: usize, ws: &mut Workspace) {
+        let (d, r) = (self.fc1.inputs, self.fc1.outputs);
+        let x = sized(&mut ws.x, t * d);
+        let hidden = sized(&mut ws.hidden, t * r);
+        norm_linear(
+            exec,
+            &self.norm3,
+            &self.fc1,
+            x,
+            t,
+            sized(&mut ws.h, t * d),
+            hidden,
+            true,
+        );
+        linear_residual(exec, &self.fc2, hidden, t, x);
+    }
+}
+
+/// `out = mean over the `width`-wide rows of `rows``.
+fn mean_rows(rows: &[f32], width: usize, out: &mut [f32]) {
+    out.fill(0.0);
+    let count = rows.len() / width;
+    for row in rows.chunks_exact(width) {
+        out.iter_mut().zip(row).for_each(|(a, b)| *a += b);
+    }
+    out.iter_mut().for_each(|a| *a /= count as f32);
+}
+
+/// `out = Lin(LN(x))`, optionally followed by GELU, over `rows` rows.
+#[allow(clippy::too_many_arguments)]
+fn norm_linear(
+    exec: Exec,
+    norm: &LayerNorm,
+    lin: &Linear,
+    x: &[f32],
+    rows: usize,
+    h: &mut [f32],
+    out: &mut [f32],
+    gelu: bool,
+) {
+    let d = lin.inputs;
+    exec.rows(rows, (h, d), (out, lin.outputs), none(), |r, h, out, _| {
+        norm.forward(&x[r.start * d..r.end * d], h);
+        lin.forward(h, r.len(), out, false);
+        if gelu {
+            gelu_inplace(out);
+        }
+    });
+}
+
+/// `x += Lin(input)` over `rows` rows.
+fn linear_residual(exec: Exec, lin: &Linear, input: &[f32], rows: usize, x: &mut [f32]) {
+    let k = lin.inputs;
+    exec.rows(rows, (x, lin.outputs), none(), none(), |r, x, _, _| {
+        lin.forward(&input[r.start * k..r.end * k], r.len(), x, true)
+    });
+}
+
+/// Multi-head attention of `t` queries over `n` keys, split over query rows.
+#[allow(clippy::too_many_arguments)]
+fn mha(
+    exec: Exec,
+    q: Strided<'_>,
+    k: Strided<'_>,
+    v: Strided<'_>,
+    t: usize,
+    n: usize,
+    heads: usize,
+    out: &mut [f32],
+    scores: &mut [f32],
+    map: Option<&mut [f32]>,
+) {
+    let d = out.len() / t;
+    let (map, map_width) = match map {
+        Some(m) => (m, n),
+        None => (&mut [][..], 0),
+    };
+    exec.rows(
+        t,
+        (out, d),
+        (scores, n),
+        (map, map_width),
+        |r, out, scores, map| {
+            let map = (!map.is_empty()).then_some(map);
+            attention_rows(q, k, v, r.start, r.len(), n, heads, out, scores, map)
+        },
+    );
+}
+
+impl Model {
+    /// Build the model from a checkpoint's tensors (every tensor checked by name).
+    pub fn load(vb: &VarBuilder<'_, '_>, config: &Config) -> Result<Model> {
+        let c = config;
+        let (s, h, d, dz) = (c.state_dim, c.state_hidden, c.dim, c.latent_dim);
+        let norm_vb = vb.pp("norm");
+        let norm = Normalization {
+            state_mean: norm_vb.get("state_mean", &[s])?,
+            state_std: norm_vb.get("state_std", &[s])?,
+            wrench_mean: norm_vb.get("wrench_mean", &[6])?,
+            wrench_std: norm_vb.get("wrench_std", &[6])?,
+            fstar_mean: norm_vb.get("fstar_mean", &[1])?[0],
+            fstar_std: norm_vb.get("fstar_std", &[1])?[0],
+            deform_scale: norm_vb.get("deform_scale", &[3])?,
+        };
+        let state_fc0 = linear(&vb.pp("state_mlp.0"), h, s + 3)?;
+        let state_fc2 = linear(&vb.pp("state_mlp.2"), h, h)?;
+        let vis_proj = match c.variant {
+            Variant::StateOnly => None,
+            _ => Some(linear(&vb.pp("vis_proj"), d, c.visual_dim)?),
+        };
+        let decoder = if c.variant.has_attention() {
+            Some(AttentionDecoder::load(vb, c)?)
+        } else {
+            None
+        };
+        Ok(Model {
+            config: c.clone(),
+            norm,
+            state_fc0,
+            state_fc2,
+            vis_proj,
+            decoder,
+            latent: linear(&vb.pp("latent"), dz, c.latent_input())?,
+            wrench_head: linear(&vb.pp("wrench_head"), 6, dz)?,
+            fstar_head: linear(&vb.pp("fstar_head"), 1, dz)?,
+        })
+    }
+
+    /// The forward pass of one sample: `visual` (N x Dv), `gripper` (S),
+    /// `gravity` (3, non-zero). Outputs are written into `out`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward_sample(
+        &self,
+        exec: Exec,
+        ws: &mut Workspace,
+        visual: &[f32],
+        n: usize,
+        gripper: &[f32],
+        gravity: &[f32],
+        out: SampleOut<'_>,
+    ) {
+        let c = &self.config;
+        let (d, sd) = (c.dim, c.state_dim);
+
+        // s = GELU(Lin_state_mlp.2(GELU(Lin_state_mlp.0([(gripper - mean) / std, g]))))
+        let norm = gravity.iter().map(|v| v * v).sum::<f32>().sqrt();
+        let state_in = sized(&mut ws.state_in, sd + 3);
+        for i in 0..sd {
+            state_in[i] = (gripper[i] - self.norm.state_mean[i]) / self.norm.state_std[i];
+        }
+        for i in 0..3 {
+            state_in[sd + i] = gravity[i] / norm;
+        }
+        let s1 = sized(&mut ws.state_hidden, c.state_hidden);
+        self.state_fc0.forward(state_in, 1, s1, false);
+        gelu_inplace(s1);
+        let s = sized(&mut ws.state, c.state_hidden);
+        self.state_fc2.forward(s1, 1, s, false);
+        gelu_inplace(s);
+
+        // u: the latent head's input
+        match (&self.decoder, &self.vis_proj) {
+            (Some(decoder), Some(vis_proj)) => decoder.forward(
+                exec,
+                c,
+                vis_proj,
+                ws,
+                visual,
+                n,
+                out.deformation,
+                out.contact,
+                out.attention,
+            ),
+            (None, Some(vis_proj)) => {
+                // pooled_rgb: u = [mean_N(Lin_vis_proj(visual)), s]
+                let memory = sized(&mut ws.memory, n * d);
+                let dv = vis_proj.inputs;
+                exec.rows(n, (memory, d), none(), none(), |r, m, _, _| {
+                    vis_proj.forward(&visual[r.start * dv..r.end * dv], r.len(), m, false)
+                });
+                let u = sized(&mut ws.pooled, c.latent_input());
+                mean_rows(memory, d, &mut u[..d]);
+                u[d..].copy_from_slice(&ws.state[..c.state_hidden]);
+            }
+            // state_only: u = s
+            _ => {
+                sized(&mut ws.pooled, c.latent_input()).copy_from_slice(&ws.state[..c.state_hidden])
+            }
+        }
+
+        // z = GELU(Lin_latent(u)); wrench, fstar denormalised.
+        let u = &ws.pooled[..c.latent_input()];
+        let z = out.latent;
+        self.latent.forward(u, 1, z, false);
+        gelu_inplace(z);
+        self.wrench_head.forward(z, 1, out.wrench, false);
+        for (i, w) in out.wrench.iter_mut().enumerate() {
+            *w = *w * self.norm.wrench_std[i] + self.norm.wrench_mean[i];
+        }
+        self.fstar_head.forward(z, 1, out.fstar, false);
+        out.fstar[0] = out.fstar[0] * self.norm.fstar_std + self.norm.fstar_mean;
+    }
+}
+
+impl AttentionDecoder {
+    fn load(vb: &VarBuilder<'_, '_>, c: &Config) -> Result<AttentionDecoder> {
+        let (d, g, eps) = (c.dim, c.cells(), c.layer_norm_eps);
+        let mut tokens = vb.get("queries", &[g, d])?;
+        if c.variant.has_wrench_token() {
+            tokens.extend(vb.get("wrench_token", &[1, d])?);
+        }
+        let blocks = (0..c.depth)
+            .map(|i| Block::load(&vb.pp("blocks").pp(i), c))
+            .collect::<Result<Vec<_>>>()?;
+        let dense_head = if c.variant.has_dense_head() {
+            Some((
+                linear(&vb.pp("dense_head.fc1"), d / 2, d)?,
+                linear(&vb.pp("dense_head.fc2"), 4, d / 2)?,
+            ))
+        } else {
+            None
+        };
+        let mut decoder = AttentionDecoder {
+            vis_norm: layer_norm(&vb.pp("vis_norm"), d, eps)?,
+            film: linear(&vb.pp("film"), 2 * d, c.state_hidden)?,
+            blocks,
+            final_norm: layer_norm(&vb.pp("final_norm"), d, eps)?,
+            dense_head,
+            x_after_self0: Vec::new(),
+            q0: Vec::new(),
+        };
+        // Block 0's self-attention and cross queries see only the learned tokens.
+        let t = c.tokens();
+        let mut ws = Workspace::default();
+        sized(&mut ws.x, t * d).copy_from_slice(&tokens);
+        let block0 = &decoder.blocks[0];
+        block0.self_attention(Exec::SEQ, c.heads, t, &mut ws);
+        let mut q0 = vec![0.0; t * d];
+        block0.cross_query(
+            Exec::SEQ,
+            &ws.x[..t * d],
+            t,
+            sized(&mut ws.h, t * d),
+            &mut q0,
+        );
+        decoder.x_after_self0 = ws.x[..t * d].to_vec();
+        decoder.q0 = q0;
+        Ok(decoder)
+    }
+
+    /// The attention variants: visual memory with FiLM, `depth` blocks, the final
+    /// norm, the dense head; leaves `u` (D) in `ws.pooled`.
+    #[allow(clippy::too_many_arguments)]
+    fn forward(
+        &self,
+        exec: Exec,
+        c: &Config,
+        vis_proj: &Linear,
+        ws: &mut Workspace,
+        visual: &[f32],
+        n: usize,
+        deformation: &mut [f32],
+        contact: &mut [f32],
+        attention: &mut [f32],
+    ) {
+        let (d, t, g, heads) = (c.dim, c.tokens(), c.cells(), c.heads);
+
+        // γ, β = split(Lin_film(s), [D, D])
+        let film = sized(&mut ws.film, 2 * d);
+        self.film
+            .forward(&ws.state[..c.state_hidden], 1, film, false);
+        let (gamma, beta) = film.split_at(d);
+
+        // m = LN_vis_norm(Lin_vis_proj(visual)) * (1 + γ) + β
+        let memory = sized(&mut ws.memory, n * d);
+        let dv = vis_proj.inputs;
+        exec.rows(n, (memory, d), none(), none(), |r, m, _, _| {
+            vis_proj.forward(&visual[r.start * dv..r.end * dv], r.len(), m, false);
+            for row in m.chunks_exact_mut(d) {
+                self.vis_norm.forward_inplace(row);
+                for ((v, g), b) in row.iter_mut().zip(gamma).zip(beta) {
+                    *v = *v * (1.0 + g) + b;
+                }
+            }
+        });
+
+        // x = [queries ; wrench_token]; the blocks (block 0's self-attention and
+        // cross queries are precomputed).
+        sized(&mut ws.x, t * d).copy_from_slice(&self.x_after_self0);
+        let mut q = std::mem::take(&mut ws.q);
+        let last = self.blocks.len() - 1;
+        for (i, block) in self.blocks.iter().enumerate() {
+            let query: &[f32] = if i == 0 {
+                &self.q0
+            } else {
+                block.self_attention(exec, heads, t, ws);
+                let q = sized(&mut q, t * d);
+                block.cross_query(exec, &ws.x[..t * d], t, sized(&mut ws.h, t * d), q);
+                q
+            };
+            let map = (i == last && !attention.is_empty()).then_some(&mut *attention);
+            block.cross_attention(exec, heads, t, n, query, ws, map);
+            block.mlp(exec, t, ws);
+        }
+        ws.q = q;
+
+        // x = LN_final_norm(x)
+        let x = sized(&mut ws.x, t * d);
+        exec.rows(t, (x, d), none(), none(), |_, x, _, _| {
+            x.chunks_exact_mut(d)
+                .for_each(|row| self.final_norm.forward_inplace(row))
+        });
+
+        // dense: y = Lin_fc2(GELU(Lin_fc1(x[:G]))); deformation = y[..3], contact = σ(y[3])
+        if let Some((fc1, fc2)) = &self.dense_head {
+            let hidden = sized(&mut ws.hidden, g * fc1.outputs);
+            let y = sized(&mut ws.dense, g * 4);
+            let x = &*x;
+            exec.rows(
+                g,
+                (hidden, fc1.outputs),
+                (y, 4),
+                none(),
+                |r, hidden, y, _| {
+                    fc1.forward(&x[r.start * d..r.end * d], r.len(), hidden, false);
+                    gelu_inplace(hidden);
+                    fc2.forward(hidden, r.len(), y, false);
+                },
+            );
+            for (cell, y) in y.chunks_exact(4).enumerate() {
+                deformation[cell * 3..cell * 3 + 3].copy_from_slice(&y[..3]);
+                contact[cell] = sigmoid(y[3]);
+            }
+        }
+
+        // u = x[G] (wrench token) or mean over the G query tokens
+        let u = sized(&mut ws.pooled, d);
+        if c.variant.has_wrench_token() {
+            u.copy_from_slice(&x[g * d..(g + 1) * d]);
+        } else {
+            mean_rows(&x[..g * d], d, u);
+        }
+    }
+}
