@@ -14,6 +14,7 @@ A Rust core with a numpy-in/numpy-out Python face for the ZeroTouch method:
 from __future__ import annotations
 
 from zerotouch import _core
+from zerotouch._core import ContactDecoder, Prediction
 from zerotouch.errors import (
     CheckpointError,
     CheckpointNotFoundError,
@@ -29,4 +30,6 @@ __all__ = [
     "InvalidInputError",
     "CheckpointError",
     "CheckpointNotFoundError",
+    "ContactDecoder",
+    "Prediction",
 ]

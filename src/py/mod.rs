@@ -10,6 +10,7 @@ use pyo3::prelude::*;
 use crate::error::Error;
 
 pub(crate) mod convert;
+mod decoder;
 
 /// Map a crate [`Error`] to the Python exception classes defined in
 /// `zerotouch/errors.py` (all subclasses of `zerotouch.ZeroTouchError`).
@@ -43,5 +44,6 @@ impl From<Error> for PyErr {
 #[pymodule(gil_used = false)]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    decoder::register(m)?;
     Ok(())
 }
