@@ -97,20 +97,78 @@ dispatch! {
     }
 }
 
+const LANES: usize = 16;
+
+/// Sum with 16 independent accumulators (so the loop vectorises).
+#[inline(always)]
+fn sum(x: &[f32]) -> f32 {
+    let mut acc = [0.0f32; LANES];
+    let chunks = x.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (a, v) in acc.iter_mut().zip(c) {
+            *a += *v;
+        }
+    }
+    acc.iter().sum::<f32>() + tail.iter().sum::<f32>()
+}
+
+/// Maximum with 16 independent accumulators.
+#[inline(always)]
+fn max(x: &[f32]) -> f32 {
+    let mut acc = [f32::NEG_INFINITY; LANES];
+    let chunks = x.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (a, v) in acc.iter_mut().zip(c) {
+            *a = if *v > *a { *v } else { *a };
+        }
+    }
+    acc.iter().chain(tail).fold(f32::NEG_INFINITY, |m, &v| m.max(v))
+}
+
+/// Sum of squared deviations from `mean`, vectorised like [`sum`].
+#[inline(always)]
+fn sum_sq_dev(x: &[f32], mean: f32) -> f32 {
+    let mut acc = [0.0f32; LANES];
+    let chunks = x.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (a, v) in acc.iter_mut().zip(c) {
+            *a += (*v - mean) * (*v - mean);
+        }
+    }
+    acc.iter().sum::<f32>() + tail.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>()
+}
+
 dispatch! {
     /// Softmax of every `width`-long row of `rows`, in place, with max subtraction.
     pub fn softmax_rows(rows: &mut [f32], width: usize) {
         for row in rows.chunks_exact_mut(width) {
-            let max = row.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
-            let mut sum = 0.0;
+            let m = max(row);
             for v in row.iter_mut() {
-                *v = exp(*v - max);
-                sum += *v;
+                // Weights below e^-60 of the largest (< 1e-26, far below f32
+                // resolution of the sum) are flushed to zero, which keeps the
+                // following product clear of slow subnormal arithmetic.
+                let z = *v - m;
+                *v = if z < -60.0 { 0.0 } else { exp(z) };
             }
-            let inv = 1.0 / sum;
+            let inv = 1.0 / sum(row);
             for v in row.iter_mut() {
                 *v *= inv;
             }
+        }
+    }
+}
+
+dispatch! {
+    /// LayerNorm of one row in place: `(x - mean) / sqrt(var + eps) * w + b`.
+    pub fn layer_norm_row(row: &mut [f32], weight: &[f32], bias: &[f32], eps: f32) {
+        let d = row.len() as f32;
+        let mean = sum(row) / d;
+        let inv = 1.0 / (sum_sq_dev(row, mean) / d + eps).sqrt();
+        for ((v, &w), &b) in row.iter_mut().zip(weight).zip(bias) {
+            *v = (*v - mean) * inv * w + b;
         }
     }
 }
@@ -185,28 +243,16 @@ pub struct LayerNorm {
 impl LayerNorm {
     /// Normalise each `weight.len()`-wide row of `x` into `out`.
     pub fn forward(&self, x: &[f32], out: &mut [f32]) {
+        out[..x.len()].copy_from_slice(x);
         let d = self.weight.len();
-        for (row, dst) in x.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
-            let mean = row.iter().sum::<f32>() / d as f32;
-            let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
-            let inv = 1.0 / (var + self.eps).sqrt();
-            for (((o, &v), &w), &b) in dst.iter_mut().zip(row).zip(&self.weight).zip(&self.bias) {
-                *o = (v - mean) * inv * w + b;
-            }
+        for row in out[..x.len()].chunks_exact_mut(d) {
+            self.forward_inplace(row);
         }
     }
-}
 
-impl LayerNorm {
     /// Normalise one row in place.
     pub fn forward_inplace(&self, row: &mut [f32]) {
-        let d = row.len() as f32;
-        let mean = row.iter().sum::<f32>() / d;
-        let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d;
-        let inv = 1.0 / (var + self.eps).sqrt();
-        for ((v, &w), &b) in row.iter_mut().zip(&self.weight).zip(&self.bias) {
-            *v = (*v - mean) * inv * w + b;
-        }
+        layer_norm_row(row, &self.weight, &self.bias, self.eps);
     }
 }
 
