@@ -132,7 +132,7 @@ fn field<'a>(obj: &'a Map<String, Value>, key: &str) -> Result<&'a Value> {
 fn positive_int(obj: &Map<String, Value>, key: &str) -> Result<usize> {
     let value = field(obj, key)?;
     match value.as_u64() {
-        Some(v) if v >= 1 && v <= (1 << 24) => Ok(v as usize),
+        Some(v) if (1..=(1 << 24)).contains(&v) => Ok(v as usize),
         _ => Err(bad(key, "a positive integer", describe(value))),
     }
 }

@@ -19,7 +19,7 @@ pub fn erf(x: f32) -> f32 {
     p = x2.mul_add(p, -2.101_024e-6);
     p = x2.mul_add(p, -5.692_506_4e-5);
     p = x2.mul_add(p, -7.349_906_3e-4);
-    p = x2.mul_add(p, -2.954_599_8e-3);
+    p = x2.mul_add(p, -2.954_6e-3);
     p = x2.mul_add(p, -1.609_603_3e-2);
     let mut q = x2.mul_add(-1.456_607_2e-5, -2.133_740_6e-4);
     q = x2.mul_add(q, -1.682_827e-3);
@@ -124,7 +124,9 @@ fn max(x: &[f32]) -> f32 {
             *a = if *v > *a { *v } else { *a };
         }
     }
-    acc.iter().chain(tail).fold(f32::NEG_INFINITY, |m, &v| m.max(v))
+    acc.iter()
+        .chain(tail)
+        .fold(f32::NEG_INFINITY, |m, &v| m.max(v))
 }
 
 /// Sum of squared deviations from `mean`, vectorised like [`sum`].
@@ -359,14 +361,14 @@ mod tests {
     #[test]
     fn gelu_matches_hand_values() {
         // gelu(x) = x * Phi(x); Phi(1) = 0.841344746, Phi(-2) = 0.022750132.
-        assert!((gelu(1.0) - 0.841_344_75).abs() < 1e-6);
+        assert!((gelu(1.0) - 0.841_344_7).abs() < 1e-6);
         assert!((gelu(-2.0) - (-0.045_500_26)).abs() < 1e-6);
         assert_eq!(gelu(0.0), 0.0);
         assert!((gelu(10.0) - 10.0).abs() < 1e-5);
         assert!(gelu(-10.0).abs() < 1e-6);
         let mut v = vec![1.0, -2.0];
         gelu_inplace(&mut v);
-        assert!((v[0] - 0.841_344_75).abs() < 1e-6 && (v[1] + 0.045_500_26).abs() < 1e-6);
+        assert!((v[0] - 0.841_344_7).abs() < 1e-6 && (v[1] + 0.045_500_26).abs() < 1e-6);
     }
 
     #[test]
@@ -411,7 +413,7 @@ mod tests {
         let mut out = vec![0.0; 4];
         ln.forward(&[1.0, 2.0, 3.0, 6.0], &mut out);
         let s = 2.0f32; // sqrt(3.5 + 0.5)
-        let want = [-2.0 / s, 2.0 * -1.0 / s, 1.0, 3.0 / s];
+        let want = [-2.0 / s, -2.0 / s, 1.0, 3.0 / s];
         for (o, w) in out.iter().zip(want) {
             assert!((o - w).abs() < 1e-6, "{out:?}");
         }
