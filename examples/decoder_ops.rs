@@ -21,9 +21,6 @@ fn time(label: &str, flops: f64, mut f: impl FnMut()) {
 }
 
 fn main() {
-    if std::env::args().any(|a| a == "parts") {
-        return parts();
-    }
     let (t, n, d, r, heads) = (433usize, 256usize, 256usize, 1024usize, 8usize);
     let x: Vec<f32> = (0..t * r)
         .map(|i| ((i * 31 % 97) as f32 - 48.0) / 97.0)
@@ -97,84 +94,4 @@ fn main() {
     time("softmax 8 x 433x433", 0.0, || softmax_rows(&mut s2, t));
     let mut h = vec![0.1f32; t * r];
     time("gelu 433x1024", 0.0, || gelu_inplace(&mut h));
-}
-
-/// Per-head attention products alone (`decoder_ops parts`).
-pub fn parts() {
-    use faer::linalg::matmul::matmul;
-    use faer::{Accum, MatMut, MatRef, Par};
-    let (t, d, dh) = (433usize, 256usize, 32usize);
-    let qkv: Vec<f32> = (0..t * 3 * d)
-        .map(|i| ((i * 31 % 97) as f32 - 48.0) / 970.0)
-        .collect();
-    let mut o = vec![0.0f32; t * d];
-    let mut sc = vec![0.0f32; t * t];
-    time(
-        "attention_rows small data",
-        4.0 * (t * t * d) as f64,
-        || {
-            attention_rows(
-                Strided {
-                    data: &qkv,
-                    stride: 3 * d,
-                },
-                Strided {
-                    data: &qkv[d..],
-                    stride: 3 * d,
-                },
-                Strided {
-                    data: &qkv[2 * d..],
-                    stride: 3 * d,
-                },
-                0,
-                t,
-                t,
-                8,
-                &mut o,
-                &mut sc,
-                None,
-            )
-        },
-    );
-    let mut s8 = vec![0.0f32; t * t * 8];
-    time("softmax small data", 0.0, || {
-        s8.iter_mut()
-            .enumerate()
-            .for_each(|(i, v)| *v = (i % 7) as f32 * 0.01);
-        softmax_rows(&mut s8, t)
-    });
-    for n in [256usize, 433, 432, 384] {
-        let mut s = vec![0.0f32; t * n];
-        time(
-            &format!("qk^T n={n}"),
-            2.0 * (t * n * dh * 8) as f64,
-            || {
-                for h in 0..8 {
-                    matmul(
-                        MatMut::from_row_major_slice_mut(&mut s, t, n),
-                        Accum::Replace,
-                        MatRef::from_row_major_slice_with_stride(&qkv[h * dh..], t, dh, 3 * d),
-                        MatRef::from_row_major_slice_with_stride(&qkv[d + h * dh..], n, dh, 3 * d)
-                            .transpose(),
-                        1.0f32,
-                        Par::Seq,
-                    );
-                }
-            },
-        );
-        let mut o = vec![0.0f32; t * d];
-        time(&format!("sv n={n}"), 2.0 * (t * n * dh * 8) as f64, || {
-            for h in 0..8 {
-                matmul(
-                    MatMut::from_column_major_slice_with_stride_mut(&mut o[h * dh..], dh, t, d)
-                        .transpose_mut(),
-                    Accum::Replace,
-                    MatRef::from_row_major_slice(&s, t, n),
-                    MatRef::from_row_major_slice_with_stride(&qkv[2 * d + h * dh..], n, dh, 3 * d),
-                    1.0f32,
-                    Par::Seq,
-                );
-            }
-        });
-    }
 }

@@ -3,8 +3,8 @@
 //! and multi-head attention.
 //!
 //! The element-wise kernels are written as simple loops that the compiler
-//! vectorises; on x86-64 they are compiled a second time with AVX2 + FMA enabled
-//! and chosen at run time.
+//! vectorises; on x86-64 they are also compiled with AVX-512 and with AVX2 + FMA
+//! enabled, and the best the CPU supports is chosen at run time.
 
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
@@ -73,9 +73,18 @@ macro_rules! dispatch {
             fn generic($($arg: $ty),*) $body
             #[cfg(target_arch = "x86_64")]
             {
+                #[target_feature(enable = "avx512f,avx2,fma")]
+                fn avx512($($arg: $ty),*) {
+                    generic($($arg),*)
+                }
                 #[target_feature(enable = "avx2,fma")]
                 fn avx2($($arg: $ty),*) {
                     generic($($arg),*)
+                }
+                if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("fma") {
+                    // SAFETY: the CPU supports the features `avx512` was compiled for.
+                    unsafe { avx512($($arg),*) };
+                    return;
                 }
                 if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
                     // SAFETY: the CPU supports the features `avx2` was compiled for.
