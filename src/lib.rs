@@ -13,6 +13,7 @@ pub mod episodes;
 pub mod error;
 pub mod labels;
 pub mod metrics;
+pub mod model;
 
 pub use error::{Error, Result};
 

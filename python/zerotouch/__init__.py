@@ -14,6 +14,8 @@ A Rust core with a numpy-in/numpy-out Python face for the ZeroTouch method:
 from __future__ import annotations
 
 from zerotouch import _core, labels, metrics, report, synthetic
+from zerotouch import _core
+from zerotouch._core import ContactDecoder, Prediction
 from zerotouch.errors import (
     CheckpointError,
     CheckpointNotFoundError,
@@ -33,4 +35,6 @@ __all__ = [
     "synthetic",
     "metrics",
     "report",
+    "ContactDecoder",
+    "Prediction",
 ]

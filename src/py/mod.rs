@@ -12,6 +12,7 @@ use crate::error::Error;
 pub(crate) mod convert;
 mod labels;
 mod metrics;
+mod decoder;
 
 /// Map a crate [`Error`] to the Python exception classes defined in
 /// `zerotouch/errors.py` (all subclasses of `zerotouch.ZeroTouchError`).
@@ -47,5 +48,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     labels::register(m)?;
     metrics::register(m)?;
+    decoder::register(m)?;
     Ok(())
 }
