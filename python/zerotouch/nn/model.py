@@ -258,7 +258,7 @@ class ZeroTouchDecoder(nn.Module):
             raise InvalidInputError(
                 f"gravity: expected a vector of norm >= 1e-6, found {float(norm.min()):.3g}"
             )
-        return visual, gripper, gravity / norm[:, None]
+        return visual, gripper, gravity
 
     # ------------------------------------------------------------------ forward
     def forward(
@@ -286,9 +286,32 @@ class ZeroTouchDecoder(nn.Module):
             zerotouch.InvalidInputError: a shape mismatch, non-finite input or a
                 near-zero gravity vector (the message names the argument).
         """
+        visual, gripper, gravity = self._check_inputs(visual, gripper, gravity)
+        return self.forward_unchecked(visual, gripper, gravity, return_attention=return_attention)
+
+    def forward_unchecked(
+        self,
+        visual: Tensor | None,
+        gripper: Tensor,
+        gravity: Tensor,
+        *,
+        return_attention: bool = False,
+    ) -> DecoderOutput:
+        """:meth:`forward` without input validation (no data-dependent branches,
+        so it traces for ``torch.onnx.export`` / ``torch.jit.trace``).
+
+        Args:
+            visual: (B, N, Dv) tokens (None only for ``state_only``).
+            gripper: (B, S) gripper state (2-D).
+            gravity: (B, 3) gravity direction, any non-zero norm.
+            return_attention: also return the last block's cross-attention map.
+
+        Returns:
+            A :class:`DecoderOutput`.
+        """
         c = self.config
-        visual, gripper, g = self._check_inputs(visual, gripper, gravity)
         nrm = self.norm
+        g = gravity / torch.linalg.vector_norm(gravity, dim=-1, keepdim=True)
         s = self.state_mlp(torch.cat([(gripper - nrm.state_mean) / nrm.state_std, g], dim=-1))
 
         deformation = contact = logits = attention = None

@@ -1,0 +1,303 @@
+"""Decoder benchmark: Rust zerotouch.ContactDecoder vs eager PyTorch vs ONNX Runtime.
+
+All three run the same random-weight default model (variant "full", dim 256, depth
+4, heads 8, 18x24 queries + wrench token, N visual tokens of dim 384) with the same
+thread count T, in one run. Prints Markdown tables: median latency per batch size
+and ratios, effective GFLOPS against the machine's fp32 peak, checkpoint load time,
+and peak memory at batch 64 (each runtime in its own subprocess).
+
+    python benches/decoder.py [--threads T] [--tokens 256] [--repeats 30]
+
+Build the extension in release mode first (``maturin develop --release``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+RUNTIMES = ("rust", "torch", "onnxruntime")
+
+
+# ----------------------------------------------------------------------------- model
+def make_model(path_ckpt: Path, path_onnx: Path, tokens: int) -> Any:
+    """Random-weight default decoder, exported as safetensors and ONNX."""
+    import torch
+
+    from zerotouch.nn import DecoderConfig, ZeroTouchDecoder
+
+    torch.manual_seed(0)
+    model = ZeroTouchDecoder(DecoderConfig()).eval()
+    with torch.no_grad():
+        for name, t in model.state_dict().items():
+            if name.startswith("norm."):
+                continue
+            fan_in = t.shape[-1] if t.ndim == 2 else 1
+            t.copy_(torch.randn(t.shape) / fan_in**0.5)
+    model.export(path_ckpt)
+
+    class Graph(torch.nn.Module):
+        def __init__(self, m: Any) -> None:
+            super().__init__()
+            self.m = m
+
+        def forward(self, visual: Any, gripper: Any, gravity: Any) -> tuple:
+            o = self.m.forward_unchecked(visual, gripper, gravity)
+            return o.deformation, o.contact, o.wrench, o.fstar, o.latent
+
+    visual, gripper, gravity = inputs(2, tokens)
+    batch = {0: "batch"}
+    torch.onnx.export(
+        Graph(model),
+        (torch.from_numpy(visual), torch.from_numpy(gripper), torch.from_numpy(gravity)),
+        str(path_onnx),
+        input_names=["visual", "gripper", "gravity"],
+        output_names=["deformation", "contact", "wrench", "fstar", "latent"],
+        dynamic_axes={"visual": {0: "batch", 1: "tokens"}, "gripper": batch, "gravity": batch,
+                      "deformation": batch, "contact": batch, "wrench": batch, "fstar": batch,
+                      "latent": batch},
+        opset_version=17,
+        dynamo=False,
+    )
+    return model
+
+
+def inputs(b: int, tokens: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return (
+        rng.standard_normal((b, tokens, 384)).astype(np.float32),
+        rng.uniform(0.0, 0.08, (b, 1)).astype(np.float32),
+        rng.standard_normal((b, 3)).astype(np.float32),
+    )
+
+
+def flops(b: int, n: int, dv: int = 384, d: int = 256, depth: int = 4, grid: int = 432,
+          r: int = 1024, h: int = 128, s: int = 1, dz: int = 256) -> float:
+    """Analytic FLOPs of one full-variant forward (2 per multiply-add; GEMMs only)."""
+    t = grid + 1
+    total = 2 * b * ((s + 3) * h + h * h + h * 2 * d)  # state MLP + FiLM
+    total += 2 * b * n * dv * d  # vis_proj
+    per_block = (
+        2 * t * d * 3 * d  # qkv
+        + 2 * 2 * t * t * d  # self-attention scores + weighted values
+        + 2 * t * d * d  # self proj
+        + 2 * t * d * d  # cross q
+        + 2 * n * d * 2 * d  # cross kv (visual memory)
+        + 2 * 2 * t * n * d  # cross scores + values
+        + 2 * t * d * d  # cross proj
+        + 2 * 2 * t * d * r  # MLP
+    )
+    total += b * depth * per_block
+    total += 2 * b * grid * (d * (d // 2) + (d // 2) * 4)  # dense head
+    total += 2 * b * (d * dz + dz * 7)  # latent + heads
+    return float(total)
+
+
+# ----------------------------------------------------------------------------- runtimes
+def load_runtime(name: str, ckpt: Path, onnx_path: Path, threads: int) -> Callable:
+    """Return predict(visual, gripper, gravity) for one runtime, threads fixed to T."""
+    if name == "rust":
+        import zerotouch
+
+        dec = _load_rust(zerotouch, ckpt, threads)
+        return lambda v, g, gr: dec.predict(v, g, gr)
+    if name == "torch":
+        import torch
+
+        from zerotouch.nn import from_checkpoint
+
+        torch.set_num_threads(threads)
+        model = from_checkpoint(ckpt).eval()
+
+        def run_torch(v: np.ndarray, g: np.ndarray, gr: np.ndarray) -> Any:
+            with torch.inference_mode():
+                return model(torch.from_numpy(v), torch.from_numpy(g), torch.from_numpy(gr))
+
+        return run_torch
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    sess = ort.InferenceSession(str(onnx_path), opts, providers=["CPUExecutionProvider"])
+    return lambda v, g, gr: sess.run(None, {"visual": v, "gripper": g, "gravity": gr})
+
+
+def _load_rust(zerotouch: Any, ckpt: Path, threads: int) -> Any:
+    """Load the Rust decoder with its thread-count setting, whatever it is named."""
+    cls = zerotouch.ContactDecoder
+    try:
+        return cls.load(str(ckpt), threads=threads)
+    except TypeError:
+        dec = cls.load(str(ckpt))
+    for attr in ("set_threads", "set_num_threads"):
+        if hasattr(dec, attr):
+            getattr(dec, attr)(threads)
+            return dec
+    for attr in ("set_num_threads", "set_threads"):
+        if hasattr(zerotouch, attr):
+            getattr(zerotouch, attr)(threads)
+    return dec
+
+
+def median_ms(fn: Callable, args: tuple, repeats: int, warmup: int) -> float:
+    for _ in range(warmup):
+        fn(*args)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn(*args)
+        times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
+def load_time_ms(name: str, ckpt: Path, onnx_path: Path, threads: int, repeats: int = 5) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        load_runtime(name, ckpt, onnx_path, threads)
+        times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
+def maxrss_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+
+
+def memory_child(name: str, ckpt: Path, onnx_path: Path, threads: int, batch: int,
+                 tokens: int) -> None:
+    """Run in a subprocess: print peak RSS (MiB) before and after a batch forward."""
+    visual, gripper, gravity = inputs(batch, tokens)
+    fn = load_runtime(name, ckpt, onnx_path, threads)
+    base = maxrss_mib()
+    fn(visual, gripper, gravity)
+    fn(visual, gripper, gravity)
+    print(json.dumps({"base": base, "peak": maxrss_mib()}))
+
+
+# ----------------------------------------------------------------------------- peak
+def cpu_peak_gflops(threads: int) -> tuple[float, str]:
+    """Theoretical fp32 FMA peak from lscpu (AVX2 assumption), with its formula."""
+    ghz = None
+    try:
+        text = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
+    except OSError:
+        text = ""
+    m = re.search(r"CPU max MHz:\s*([\d.]+)", text)
+    if m:
+        ghz = float(m.group(1)) / 1000
+    else:
+        m = re.search(r"@\s*([\d.]+)GHz", text) or re.search(r"BogoMIPS:\s*([\d.]+)", text)
+        if m:
+            ghz = float(m.group(1)) if "GHz" in m.group(0) else float(m.group(1)) / 2000
+    ghz = ghz or 2.0
+    peak = threads * ghz * 2 * 8 * 2
+    return peak, f"{threads} cores x {ghz:.2f} GHz x 2 FMA units x 8 fp32 lanes (AVX2) x 2"
+
+
+def gemm_gflops(threads: int, size: int = 2048, repeats: int = 5) -> float:
+    """Practical peak: a large fp32 GEMM in PyTorch with T threads."""
+    import torch
+
+    torch.set_num_threads(threads)
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    ms = median_ms(lambda: a @ b, (), repeats, 2)
+    return 2 * size**3 / (ms * 1e-3) / 1e9
+
+
+# ----------------------------------------------------------------------------- main
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--threads", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--tokens", type=int, default=256)
+    ap.add_argument("--batches", type=int, nargs="+", default=[1, 16])
+    ap.add_argument("--repeats", type=int, default=30)
+    ap.add_argument("--warmup", type=int, default=5)
+    ap.add_argument("--memory-batch", type=int, default=64)
+    ap.add_argument("--_memory-child", dest="memory_child", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--_ckpt", dest="ckpt", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--_onnx", dest="onnx", default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    t = args.threads
+    if args.memory_child:
+        memory_child(args.memory_child, Path(args.ckpt), Path(args.onnx), t,
+                     args.memory_batch, args.tokens)
+        return
+
+    import torch
+
+    import zerotouch
+
+    runtimes = [r for r in RUNTIMES if r != "rust" or hasattr(zerotouch, "ContactDecoder")]
+    if "rust" not in runtimes:
+        print("zerotouch.ContactDecoder is not available: benchmarking the peers only.\n")
+    tmp = Path(tempfile.mkdtemp(prefix="zt-bench-"))
+    ckpt, onnx_path = tmp / "decoder.safetensors", tmp / "decoder.onnx"
+    make_model(ckpt, onnx_path, args.tokens)
+    print(f"threads T = {t}, visual tokens N = {args.tokens}, default config (variant full), "
+          f"torch {torch.__version__}, repeats {args.repeats} (median)\n")
+
+    fns = {r: load_runtime(r, ckpt, onnx_path, t) for r in runtimes}
+    # outputs agree (sanity: same model everywhere)
+    v, g, gr = inputs(2, args.tokens, seed=3)
+    ref = fns["torch"](v, g, gr).wrench.numpy()
+    for r in runtimes:
+        out = fns[r](v, g, gr)
+        w = out.wrench if r != "onnxruntime" else out[2]
+        w = w.numpy() if hasattr(w, "numpy") else np.asarray(w)
+        err = float(np.max(np.abs(w - ref)))
+        assert err < 1e-3, f"{r} disagrees with torch by {err}"
+
+    lat: dict[tuple[str, int], float] = {}
+    for b in args.batches:
+        x = inputs(b, args.tokens)
+        reps = max(5, args.repeats // max(1, b // 4))
+        for r in runtimes:
+            lat[(r, b)] = median_ms(fns[r], x, reps, args.warmup)
+
+    peak, formula = cpu_peak_gflops(t)
+    gemm = gemm_gflops(t)
+    print("| runtime | batch | median ms | ms / sample | GFLOPS | % FMA peak | % GEMM peak |"
+          " speedup vs torch | speedup vs ORT |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for b in args.batches:
+        f = flops(b, args.tokens)
+        for r in runtimes:
+            ms = lat[(r, b)]
+            gf = f / (ms * 1e-3) / 1e9
+            print(f"| {r} | {b} | {ms:.2f} | {ms / b:.2f} | {gf:.1f} | {100 * gf / peak:.0f}% | "
+                  f"{100 * gf / gemm:.0f}% | {lat[('torch', b)] / ms:.2f}x | "
+                  f"{lat[('onnxruntime', b)] / ms:.2f}x |")
+    print(f"\nFLOPs per sample (analytic, GEMMs): {flops(1, args.tokens) / 1e9:.2f} GFLOP. "
+          f"fp32 FMA peak {peak:.0f} GFLOPS = {formula}; practical peak "
+          f"(2048^3 torch GEMM, T threads) {gemm:.0f} GFLOPS.\n")
+
+    print("| runtime | load ms | peak RSS MiB (batch %d) | RSS growth over loaded MiB |"
+          % args.memory_batch)
+    print("|---|---:|---:|---:|")
+    for r in runtimes:
+        lt = load_time_ms(r, ckpt, onnx_path, t)
+        cmd = [sys.executable, __file__, "--threads", str(t), "--tokens", str(args.tokens),
+               "--memory-batch", str(args.memory_batch), "--_memory-child", r,
+               "--_ckpt", str(ckpt), "--_onnx", str(onnx_path)]
+        out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+        mem = json.loads(out.strip().splitlines()[-1])
+        print(f"| {r} | {lt:.1f} | {mem['peak']:.0f} | {mem['peak'] - mem['base']:.0f} |")
+    print("\nload: safetensors for rust/torch (torch includes module construction), "
+          ".onnx session creation for onnxruntime.")
+
+
+if __name__ == "__main__":
+    main()
