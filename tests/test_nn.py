@@ -488,3 +488,24 @@ def test_torch_matches_numpy_reference(variant: str, sizes: str, b: int, n: int,
         if want is not None:
             assert tuple(got.shape) == want.shape, field
             _close(got.numpy(), want, field)
+
+
+# --------------------------------------------------------------------- labels integration
+def test_fstar_mask_uses_precontact_mask() -> None:
+    """fstar_mask = zerotouch.labels.precontact_mask (frames strictly before onset),
+    optionally restricted to eligible frames; interleaved episodes."""
+    from zerotouch.nn import fstar_mask
+
+    episode = np.array([4, 4, 2, 4, 2, 2, 4, 9, 9], dtype=np.int64)
+    fz = np.array([0.0, -0.1, 0.0, -0.5, -0.3, 0.0, 0.0, 0.1, -0.19])
+    # episode 4: frames 0, 1, 3, 6 -> onset at its 3rd frame (index 3)
+    # episode 2: frames 2, 4, 5 -> onset at index 4; episode 9: no contact
+    expected = np.array([True, True, True, False, False, False, False, True, True])
+    got = fstar_mask(fz, episode)
+    assert got.dtype == torch.bool
+    np.testing.assert_array_equal(got.numpy(), expected)
+    eligible = episode != 9
+    np.testing.assert_array_equal(fstar_mask(fz, episode, eligible=eligible).numpy(),
+                                  expected & eligible)
+    strict = fstar_mask(fz, episode, contact_threshold=0.05)
+    np.testing.assert_array_equal(strict.numpy()[[0, 1, 7, 8]], [True, False, True, False])

@@ -321,7 +321,7 @@ class ZeroTouchDecoder(nn.Module):
             m = self.vis_norm(self.vis_proj(visual))
             gamma, beta = self.film(s).split([d, d], dim=-1)
             m = m * (1 + gamma[:, None, :]) + beta[:, None, :]
-            tokens = self.queries
+            tokens: Tensor = self.queries
             if c.variant == "full":
                 tokens = torch.cat([self.queries, self.wrench_token], dim=0)
             x = tokens[None].expand(b, -1, -1)
