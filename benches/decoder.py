@@ -136,20 +136,8 @@ def load_runtime(name: str, ckpt: Path, onnx_path: Path, threads: int) -> Callab
 
 
 def _load_rust(zerotouch: Any, ckpt: Path, threads: int) -> Any:
-    """Load the Rust decoder with its thread-count setting, whatever it is named."""
-    cls = zerotouch.ContactDecoder
-    try:
-        return cls.load(str(ckpt), threads=threads)
-    except TypeError:
-        dec = cls.load(str(ckpt))
-    for attr in ("set_threads", "set_num_threads"):
-        if hasattr(dec, attr):
-            getattr(dec, attr)(threads)
-            return dec
-    for attr in ("set_num_threads", "set_threads"):
-        if hasattr(zerotouch, attr):
-            getattr(zerotouch, attr)(threads)
-    return dec
+    """Load the Rust decoder with T threads."""
+    return zerotouch.ContactDecoder.load(str(ckpt), num_threads=threads)
 
 
 def median_ms(fn: Callable, args: tuple, repeats: int, warmup: int) -> float:
