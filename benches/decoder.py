@@ -160,19 +160,50 @@ def load_time_ms(name: str, ckpt: Path, onnx_path: Path, threads: int, repeats: 
     return 1e3 * statistics.median(times)
 
 
-def maxrss_mib() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+def _status_mib(field: str) -> float | None:
+    """VmRSS / VmHWM of this process from /proc (Linux), in MiB."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith(field + ":"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return None
+
+
+def _reset_peak() -> bool:
+    """Reset the kernel's peak-RSS mark to the current RSS (Linux clear_refs)."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
 
 
 def memory_child(name: str, ckpt: Path, onnx_path: Path, threads: int, batch: int,
                  tokens: int) -> None:
-    """Run in a subprocess: print peak RSS (MiB) before and after a batch forward."""
+    """Run in a subprocess: peak RSS (MiB) of load and of a batch forward.
+
+    ru_maxrss of a spawned child starts at the parent's RSS (fork copies the mark),
+    so the peaks come from /proc/self/status VmHWM, reset after loading; the
+    ru_maxrss delta is the fallback off Linux.
+    """
     visual, gripper, gravity = inputs(batch, tokens)
     fn = load_runtime(name, ckpt, onnx_path, threads)
-    base = maxrss_mib()
+    loaded_rss = _status_mib("VmRSS")
+    if loaded_rss is not None and _reset_peak():
+        fn(visual, gripper, gravity)
+        fn(visual, gripper, gravity)
+        peak = _status_mib("VmHWM") or 0.0
+        print(json.dumps({"base": loaded_rss, "peak": peak}))
+        return
+    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     fn(visual, gripper, gravity)
     fn(visual, gripper, gravity)
-    print(json.dumps({"base": base, "peak": maxrss_mib()}))
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    print(json.dumps({"base": base, "peak": peak}))
 
 
 # ----------------------------------------------------------------------------- peak
@@ -272,7 +303,7 @@ def main() -> None:
           f"fp32 FMA peak {peak:.0f} GFLOPS = {formula}; practical peak "
           f"(2048^3 torch GEMM, T threads) {gemm:.0f} GFLOPS.\n")
 
-    print("| runtime | load ms | peak RSS MiB (batch %d) | RSS growth over loaded MiB |"
+    print("| runtime | load ms | peak RSS MiB (batch %d forward) | growth over loaded model MiB |"
           % args.memory_batch)
     print("|---|---:|---:|---:|")
     for r in runtimes:
