@@ -34,10 +34,13 @@ RUNTIMES = ("rust", "torch", "onnxruntime")
 # ----------------------------------------------------------------------------- model
 def make_model(path_ckpt: Path, path_onnx: Path, tokens: int) -> Any:
     """Random-weight default decoder, exported as safetensors and ONNX."""
+    import warnings
+
     import torch
 
     from zerotouch.nn import DecoderConfig, ZeroTouchDecoder
 
+    warnings.filterwarnings("ignore", category=torch.jit.TracerWarning)
     torch.manual_seed(0)
     model = ZeroTouchDecoder(DecoderConfig()).eval()
     with torch.no_grad():
