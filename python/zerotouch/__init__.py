@@ -14,7 +14,6 @@ A Rust core with a numpy-in/numpy-out Python face for the ZeroTouch method:
 from __future__ import annotations
 
 from zerotouch import _core, labels, metrics, report, synthetic
-from zerotouch import _core
 from zerotouch._core import ContactDecoder, Prediction
 from zerotouch.errors import (
     CheckpointError,

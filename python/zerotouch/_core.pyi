@@ -1,6 +1,7 @@
 # Type stubs for the compiled extension zerotouch._core (checked by mypy.stubtest).
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
 from typing import Any, final
 
@@ -88,11 +89,6 @@ class MetricsState:
     def __len__(self) -> int: ...
     def __reduce__(self) -> tuple[Any, tuple[bytes]]: ...
 # --- decoder ---
-import os
-from typing import Any, final
-
-import numpy as np
-import numpy.typing as npt
 
 @final
 class Prediction:
