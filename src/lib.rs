@@ -9,6 +9,7 @@
 //! - [`control`]: the grasp-termination controller.
 //! - [`model`]: the ContactDecoder forward pass and checkpoint loader.
 
+pub mod control;
 pub mod episodes;
 pub mod error;
 

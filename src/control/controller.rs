@@ -1,0 +1,795 @@
+//! The grasp-termination state machine (SPEC section 5).
+//!
+//! ```text
+//! approach --start_closing()--> closing --F̂z <= F̂* (confirm_frames)--> holding
+//!    |                            |  ^                                     |
+//!    +--no finite F̂*--> fault <---+  +---------- slip (F̂z > F̂* + margin) --+
+//!                (closed_without_target, timeout)
+//! ```
+//!
+//! Every [`TerminationController::step`] call returns the commanded gripper
+//! position. The command is always clamped to the closed interval between
+//! `open_position` and `closed_position`, and `step` never allocates: the F̂*
+//! window is a fixed ring buffer and the event log a ring buffer of
+//! [`EVENT_LOG_CAPACITY`] entries, both sized at construction.
+//!
+//! Safe commands. When an input needed for a decision is not finite the
+//! controller does not move the gripper: it returns the held position in
+//! `holding`/`fault`, otherwise the measured position when that is finite, otherwise
+//! the previous command (repeating a command issues no new motion). Only when no
+//! finite position has ever been seen since construction or [`TerminationController::reset`]
+//! is there no safe position to command; `step` then returns NaN, which a caller
+//! must not forward to the hardware.
+
+use std::collections::VecDeque;
+use std::fmt;
+
+use crate::error::{Error, Result};
+
+/// The number of transitions the event log keeps (the most recent ones; older
+/// ones are dropped and counted in [`TerminationController::events_dropped`]).
+pub const EVENT_LOG_CAPACITY: usize = 256;
+
+/// Controller state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum State {
+    /// Pre-contact: F̂* predictions are collected, the gripper is not moved.
+    Approach,
+    /// Closing one `step` per call until F̂z <= F̂*.
+    Closing,
+    /// Stopped: the held position is commanded from then on.
+    Holding,
+    /// Gave up: the last safe position is commanded from then on.
+    Fault,
+}
+
+impl State {
+    /// The state's name as exposed to Python.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            State::Approach => "approach",
+            State::Closing => "closing",
+            State::Holding => "holding",
+            State::Fault => "fault",
+        }
+    }
+}
+
+impl fmt::Display for State {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Why the controller entered its current state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Reason {
+    /// No transition yet (state `approach` after construction or reset): `""`.
+    None,
+    /// approach -> closing: `start_closing()` latched a target.
+    StartClosing,
+    /// closing -> holding: F̂z <= F̂* for `confirm_frames` consecutive frames.
+    TargetReached,
+    /// approach -> fault: `start_closing()` found no finite F̂* prediction.
+    NoTarget,
+    /// closing -> fault: the measured position is at (or past) `closed_position`
+    /// and F̂z > F̂* on that frame.
+    ClosedWithoutTarget,
+    /// closing -> fault: `timeout_steps` closing calls without stopping.
+    Timeout,
+    /// holding -> closing: F̂z > F̂* + `slip_margin` (regrasp).
+    Slip,
+}
+
+impl Reason {
+    /// The reason's name as exposed to Python (`""` for [`Reason::None`]).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Reason::None => "",
+            Reason::StartClosing => "start_closing",
+            Reason::TargetReached => "target_reached",
+            Reason::NoTarget => "no_target",
+            Reason::ClosedWithoutTarget => "closed_without_target",
+            Reason::Timeout => "timeout",
+            Reason::Slip => "slip",
+        }
+    }
+}
+
+impl fmt::Display for Reason {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// One state transition.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Event {
+    /// The 0-based index of the `step` call that made the transition; for
+    /// `start_closing()` (which is not a step), the index the next `step` call
+    /// will have (the number of calls made so far).
+    pub step_index: u64,
+    pub from: State,
+    pub to: State,
+    pub reason: Reason,
+}
+
+/// Controller configuration; see [`ControllerConfig::new`] for the checks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControllerConfig {
+    /// Increment per closing call, in gripper units (> 0).
+    pub step: f64,
+    /// Fully closed position.
+    pub closed_position: f64,
+    /// Fully open position (!= closed).
+    pub open_position: f64,
+    /// Number of recent finite F̂* predictions whose median is latched (>= 1).
+    pub fstar_window: usize,
+    /// `(lo, hi)` clamp for the latched target, N (lo <= hi).
+    pub fstar_bounds: (f64, f64),
+    /// Consecutive frames with F̂z <= F̂* needed to stop (>= 1).
+    pub confirm_frames: u32,
+    /// In holding, F̂z > F̂* + margin resumes closing (>= 0); None disables.
+    pub slip_margin: Option<f64>,
+    /// Closing calls allowed without stopping (>= 1); None disables.
+    pub timeout_steps: Option<u64>,
+}
+
+impl Default for ControllerConfig {
+    /// SPEC section 6 defaults with `step = 1e-3`, `closed_position = 1.0`.
+    fn default() -> Self {
+        ControllerConfig {
+            step: 1e-3,
+            closed_position: 1.0,
+            open_position: 0.0,
+            fstar_window: 5,
+            fstar_bounds: (-40.0, -0.05),
+            confirm_frames: 1,
+            slip_margin: None,
+            timeout_steps: None,
+        }
+    }
+}
+
+impl ControllerConfig {
+    /// Check every field; the error names the parameter with expected vs found.
+    pub fn validate(&self) -> Result<()> {
+        if !(self.step.is_finite() && self.step > 0.0) {
+            return Err(Error::invalid("step", "a finite value > 0", self.step));
+        }
+        if !self.closed_position.is_finite() {
+            return Err(Error::invalid(
+                "closed_position",
+                "a finite value",
+                self.closed_position,
+            ));
+        }
+        if !self.open_position.is_finite() {
+            return Err(Error::invalid(
+                "open_position",
+                "a finite value",
+                self.open_position,
+            ));
+        }
+        if self.closed_position == self.open_position {
+            return Err(Error::invalid(
+                "closed_position",
+                format!("a value != open_position ({})", self.open_position),
+                self.closed_position,
+            ));
+        }
+        if self.fstar_window < 1 {
+            return Err(Error::invalid("fstar_window", ">= 1", self.fstar_window));
+        }
+        let (lo, hi) = self.fstar_bounds;
+        if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+            return Err(Error::invalid(
+                "fstar_bounds",
+                "finite (lo, hi) with lo <= hi",
+                format!("({lo}, {hi})"),
+            ));
+        }
+        if self.confirm_frames < 1 {
+            return Err(Error::invalid(
+                "confirm_frames",
+                ">= 1",
+                self.confirm_frames,
+            ));
+        }
+        if let Some(m) = self.slip_margin {
+            if !(m.is_finite() && m >= 0.0) {
+                return Err(Error::invalid(
+                    "slip_margin",
+                    "a finite value >= 0 or None",
+                    m,
+                ));
+            }
+        }
+        if self.timeout_steps == Some(0) {
+            return Err(Error::invalid("timeout_steps", ">= 1 or None", 0));
+        }
+        Ok(())
+    }
+
+    /// `sign(closed_position - open_position)`: +1 or -1.
+    pub fn direction(&self) -> f64 {
+        if self.closed_position > self.open_position {
+            1.0
+        } else {
+            -1.0
+        }
+    }
+
+    /// Clamp a position to the interval between open and closed.
+    #[inline]
+    pub fn clamp_position(&self, x: f64) -> f64 {
+        let (lo, hi) = if self.closed_position > self.open_position {
+            (self.open_position, self.closed_position)
+        } else {
+            (self.closed_position, self.open_position)
+        };
+        x.max(lo).min(hi)
+    }
+
+    /// True when `measured` is at or past the closed position.
+    #[inline]
+    fn at_closed(&self, measured: f64) -> bool {
+        self.direction() * (self.closed_position - measured) <= 0.0
+    }
+}
+
+/// Median of the finite values in `values` (numpy convention: the mean of the
+/// two middle values for an even count), clamped to `bounds`; None when there
+/// is no finite value. Sorts `values` in place (non-finite entries go last).
+pub fn latch_target(values: &mut [f64], bounds: (f64, f64)) -> Option<f64> {
+    let mut n = 0;
+    for i in 0..values.len() {
+        if values[i].is_finite() {
+            values.swap(n, i);
+            n += 1;
+        }
+    }
+    let finite = &mut values[..n];
+    if finite.is_empty() {
+        return None;
+    }
+    finite.sort_unstable_by(|a, b| a.total_cmp(b));
+    let m = if n % 2 == 1 {
+        finite[n / 2]
+    } else {
+        (finite[n / 2 - 1] + finite[n / 2]) / 2.0
+    };
+    Some(m.max(bounds.0).min(bounds.1))
+}
+
+/// The grasp-termination controller. See the module docs for the semantics.
+#[derive(Debug, Clone)]
+pub struct TerminationController {
+    config: ControllerConfig,
+    state: State,
+    reason: Reason,
+    target: Option<f64>,
+    /// Position commanded in holding and fault.
+    held: Option<f64>,
+    /// The last finite command returned by `step`.
+    last_command: Option<f64>,
+    /// Ring buffer of the last `fstar_window` finite F̂* predictions.
+    window: Vec<f64>,
+    window_head: usize,
+    window_len: usize,
+    /// Scratch for the median at `start_closing` (same size as `window`).
+    scratch: Vec<f64>,
+    confirm: u32,
+    closing_steps: u64,
+    step_count: u64,
+    non_finite_steps: u64,
+    events: VecDeque<Event>,
+    events_dropped: u64,
+}
+
+impl TerminationController {
+    /// A controller in state `approach`; fails on a bad configuration.
+    pub fn new(config: ControllerConfig) -> Result<Self> {
+        config.validate()?;
+        Ok(TerminationController {
+            config,
+            state: State::Approach,
+            reason: Reason::None,
+            target: None,
+            held: None,
+            last_command: None,
+            window: vec![f64::NAN; config.fstar_window],
+            window_head: 0,
+            window_len: 0,
+            scratch: vec![f64::NAN; config.fstar_window],
+            confirm: 0,
+            closing_steps: 0,
+            step_count: 0,
+            non_finite_steps: 0,
+            events: VecDeque::with_capacity(EVENT_LOG_CAPACITY),
+            events_dropped: 0,
+        })
+    }
+
+    /// Back to `approach`, clearing the window, target, held position, counters
+    /// and the event log (no allocation: buffers keep their capacity).
+    pub fn reset(&mut self) {
+        self.state = State::Approach;
+        self.reason = Reason::None;
+        self.target = None;
+        self.held = None;
+        self.last_command = None;
+        self.window_head = 0;
+        self.window_len = 0;
+        self.confirm = 0;
+        self.closing_steps = 0;
+        self.step_count = 0;
+        self.non_finite_steps = 0;
+        self.events.clear();
+        self.events_dropped = 0;
+    }
+
+    pub fn config(&self) -> &ControllerConfig {
+        &self.config
+    }
+    pub fn state(&self) -> State {
+        self.state
+    }
+    pub fn reason(&self) -> Reason {
+        self.reason
+    }
+    /// The latched target F̂* (None before `start_closing()` or after `no_target`).
+    pub fn target(&self) -> Option<f64> {
+        self.target
+    }
+    /// The position commanded in holding/fault (None otherwise).
+    pub fn held_position(&self) -> Option<f64> {
+        self.held
+    }
+    /// Number of `step` calls since construction or reset.
+    pub fn step_count(&self) -> u64 {
+        self.step_count
+    }
+    /// Number of `step` calls whose decision input was not finite.
+    pub fn non_finite_steps(&self) -> u64 {
+        self.non_finite_steps
+    }
+    /// Number of finite F̂* predictions currently in the window.
+    pub fn window_len(&self) -> usize {
+        self.window_len
+    }
+    /// The event log, oldest first (at most [`EVENT_LOG_CAPACITY`] entries).
+    pub fn events(&self) -> impl ExactSizeIterator<Item = &Event> {
+        self.events.iter()
+    }
+    /// Number of events dropped from the front of a full log.
+    pub fn events_dropped(&self) -> u64 {
+        self.events_dropped
+    }
+
+    fn transition(&mut self, step_index: u64, to: State, reason: Reason) {
+        if self.events.len() == EVENT_LOG_CAPACITY {
+            self.events.pop_front();
+            self.events_dropped += 1;
+        }
+        self.events.push_back(Event {
+            step_index,
+            from: self.state,
+            to,
+            reason,
+        });
+        self.state = to;
+        self.reason = reason;
+    }
+
+    /// Latch the target and enter `closing` (or `fault` with `no_target`).
+    /// Has no effect outside `approach`.
+    pub fn start_closing(&mut self) {
+        if self.state != State::Approach {
+            return;
+        }
+        let n = self.window_len;
+        self.scratch[..n].copy_from_slice(&self.window[..n]);
+        match latch_target(&mut self.scratch[..n], self.config.fstar_bounds) {
+            Some(t) => {
+                self.target = Some(t);
+                self.confirm = 0;
+                self.closing_steps = 0;
+                self.transition(self.step_count, State::Closing, Reason::StartClosing);
+            }
+            None => {
+                self.held = self.last_command;
+                self.transition(self.step_count, State::Fault, Reason::NoTarget);
+            }
+        }
+    }
+
+    /// The position to command when an input is not usable: see the module docs.
+    #[inline]
+    fn safe_command(&self, gripper: f64) -> f64 {
+        if let Some(h) = self.held {
+            h
+        } else if gripper.is_finite() {
+            self.config.clamp_position(gripper)
+        } else {
+            self.last_command.unwrap_or(f64::NAN)
+        }
+    }
+
+    /// One control tick: estimated normal force `fz_hat` (N), the current F̂*
+    /// prediction `fstar_hat` (N; only used in approach) and the measured
+    /// gripper position. Returns the commanded gripper position.
+    pub fn step(&mut self, fz_hat: f64, fstar_hat: f64, gripper: f64) -> f64 {
+        let index = self.step_count;
+        self.step_count += 1;
+        let command = match self.state {
+            State::Approach => {
+                if fstar_hat.is_finite() {
+                    self.push_prediction(fstar_hat);
+                }
+                if !gripper.is_finite() {
+                    self.non_finite_steps += 1;
+                }
+                self.safe_command(gripper)
+            }
+            State::Closing => self.closing_step(index, fz_hat, gripper),
+            State::Holding => {
+                let target = self.target.unwrap_or(f64::NAN);
+                match self.config.slip_margin {
+                    _ if !(fz_hat.is_finite() && gripper.is_finite()) => {
+                        self.non_finite_steps += 1;
+                        self.safe_command(gripper)
+                    }
+                    Some(margin) if fz_hat > target + margin => {
+                        self.held = None;
+                        self.confirm = 0;
+                        self.closing_steps = 0;
+                        self.transition(index, State::Closing, Reason::Slip);
+                        self.closing_step(index, fz_hat, gripper)
+                    }
+                    _ => self.safe_command(gripper),
+                }
+            }
+            State::Fault => {
+                if self.held.is_none() && gripper.is_finite() {
+                    // Faulted before any position was seen (no_target at once):
+                    // the first measured position becomes the held one.
+                    self.held = Some(self.config.clamp_position(gripper));
+                }
+                self.safe_command(gripper)
+            }
+        };
+        if command.is_finite() {
+            self.last_command = Some(command);
+        }
+        command
+    }
+
+    #[inline]
+    fn push_prediction(&mut self, value: f64) {
+        let cap = self.window.len();
+        let slot = (self.window_head + self.window_len) % cap;
+        self.window[slot] = value;
+        if self.window_len < cap {
+            self.window_len += 1;
+        } else {
+            self.window_head = (self.window_head + 1) % cap;
+        }
+    }
+
+    #[inline]
+    fn closing_step(&mut self, index: u64, fz_hat: f64, gripper: f64) -> f64 {
+        self.closing_steps += 1;
+        let timed_out = matches!(self.config.timeout_steps, Some(n) if self.closing_steps >= n);
+        if !(fz_hat.is_finite() && gripper.is_finite()) {
+            // No decision on bad input: do not move, break the confirmation run.
+            self.non_finite_steps += 1;
+            self.confirm = 0;
+            let command = self.safe_command(gripper);
+            if timed_out {
+                self.held = command.is_finite().then_some(command);
+                self.transition(index, State::Fault, Reason::Timeout);
+            }
+            return command;
+        }
+        let measured = self.config.clamp_position(gripper);
+        let target = self.target.unwrap_or(f64::NAN);
+        let stop = fz_hat <= target;
+        if stop {
+            self.confirm += 1;
+            if self.confirm >= self.config.confirm_frames {
+                self.held = Some(measured);
+                self.transition(index, State::Holding, Reason::TargetReached);
+                return measured;
+            }
+        } else {
+            self.confirm = 0;
+        }
+        if !stop && self.config.at_closed(gripper) {
+            self.held = Some(measured);
+            self.transition(index, State::Fault, Reason::ClosedWithoutTarget);
+            return measured;
+        }
+        if timed_out {
+            self.held = Some(measured);
+            self.transition(index, State::Fault, Reason::Timeout);
+            return measured;
+        }
+        if stop {
+            // Rule satisfied but not yet confirmed: wait where we are.
+            return measured;
+        }
+        self.config
+            .clamp_position(measured + self.config.direction() * self.config.step)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn cfg(step: f64, closed: f64, open: f64) -> ControllerConfig {
+        ControllerConfig {
+            step,
+            closed_position: closed,
+            open_position: open,
+            ..ControllerConfig::default()
+        }
+    }
+
+    #[test]
+    fn closes_and_holds_in_both_directions() {
+        for (closed, open, dir) in [(1.0, 0.0, 1.0), (0.0, 1.0, -1.0)] {
+            let mut c = TerminationController::new(cfg(0.25, closed, open)).unwrap();
+            assert_eq!(c.step(0.0, -2.0, open), open);
+            c.start_closing();
+            assert_eq!(c.state(), State::Closing);
+            assert_eq!(c.target(), Some(-2.0));
+            let g1 = open + dir * 0.25;
+            assert_eq!(c.step(-1.0, f64::NAN, open), g1);
+            assert_eq!(c.step(-2.5, f64::NAN, g1), g1);
+            assert_eq!(c.state(), State::Holding);
+            assert_eq!(c.reason(), Reason::TargetReached);
+            // Holding never moves, whatever the measurement.
+            assert_eq!(c.step(5.0, 0.0, open), g1);
+        }
+    }
+
+    #[test]
+    fn target_is_median_of_window_clamped() {
+        let mut c = TerminationController::new(ControllerConfig {
+            fstar_window: 3,
+            fstar_bounds: (-10.0, -1.0),
+            ..ControllerConfig::default()
+        })
+        .unwrap();
+        for v in [-100.0, -3.0, f64::NAN, -5.0, f64::INFINITY, -4.0] {
+            c.step(0.0, v, 0.0);
+        }
+        c.start_closing();
+        assert_eq!(c.target(), Some(-4.0));
+        c.reset();
+        c.step(0.0, -0.5, 0.0);
+        c.step(0.0, -0.2, 0.0);
+        c.start_closing();
+        assert_eq!(c.target(), Some(-1.0));
+        c.reset();
+        c.step(0.0, -50.0, 0.0);
+        c.start_closing();
+        assert_eq!(c.target(), Some(-10.0));
+    }
+
+    #[test]
+    fn no_target_closed_and_timeout_faults() {
+        let mut c = TerminationController::new(cfg(0.5, 1.0, 0.0)).unwrap();
+        c.step(0.0, f64::NAN, 0.2);
+        c.start_closing();
+        assert_eq!((c.state(), c.reason()), (State::Fault, Reason::NoTarget));
+        assert_eq!(c.step(-9.0, -1.0, 0.7), 0.2);
+
+        let mut c = TerminationController::new(cfg(0.5, 1.0, 0.0)).unwrap();
+        c.step(0.0, -1.0, 0.0);
+        c.start_closing();
+        assert_eq!(c.step(0.0, 0.0, 0.8), 1.0);
+        assert_eq!(c.step(0.0, 0.0, 1.0), 1.0);
+        assert_eq!(
+            (c.state(), c.reason()),
+            (State::Fault, Reason::ClosedWithoutTarget)
+        );
+
+        let mut c = TerminationController::new(ControllerConfig {
+            timeout_steps: Some(2),
+            ..cfg(0.1, 1.0, 0.0)
+        })
+        .unwrap();
+        c.step(0.0, -1.0, 0.0);
+        c.start_closing();
+        assert!((c.step(0.0, 0.0, 0.0) - 0.1).abs() < 1e-15);
+        assert_eq!(c.step(0.0, 0.0, 0.1), 0.1);
+        assert_eq!((c.state(), c.reason()), (State::Fault, Reason::Timeout));
+    }
+
+    #[test]
+    fn confirm_slip_and_event_log() {
+        let mut c = TerminationController::new(ControllerConfig {
+            confirm_frames: 2,
+            slip_margin: Some(0.5),
+            ..cfg(0.1, 1.0, 0.0)
+        })
+        .unwrap();
+        c.step(0.0, -1.0, 0.0);
+        c.start_closing();
+        assert_eq!(c.step(-1.5, 0.0, 0.3), 0.3); // pending confirmation: wait
+        assert_eq!(c.state(), State::Closing);
+        assert!((c.step(-0.5, 0.0, 0.3) - 0.4).abs() < 1e-12); // run broken
+        c.step(-1.0, 0.0, 0.4);
+        assert_eq!(c.step(-1.0, 0.0, 0.4), 0.4);
+        assert_eq!(c.state(), State::Holding);
+        assert_eq!(c.step(-0.6, 0.0, 0.4), 0.4); // within margin
+        assert!((c.step(-0.4, 0.0, 0.4) - 0.5).abs() < 1e-12); // slip -> closing
+        assert_eq!((c.state(), c.reason()), (State::Closing, Reason::Slip));
+        let log: Vec<_> = c
+            .events()
+            .map(|e| (e.step_index, e.from, e.to, e.reason))
+            .collect();
+        assert_eq!(
+            log,
+            vec![
+                (1, State::Approach, State::Closing, Reason::StartClosing),
+                (4, State::Closing, State::Holding, Reason::TargetReached),
+                (6, State::Holding, State::Closing, Reason::Slip),
+            ]
+        );
+        c.reset();
+        assert_eq!(c.events().len(), 0);
+        assert_eq!(
+            (c.state(), c.reason(), c.target()),
+            (State::Approach, Reason::None, None)
+        );
+    }
+
+    #[test]
+    fn non_finite_input_never_moves() {
+        let mut c = TerminationController::new(cfg(0.1, 1.0, 0.0)).unwrap();
+        assert!(c.step(0.0, -1.0, f64::NAN).is_nan()); // nothing seen yet
+        c.step(0.0, -1.0, 0.2);
+        c.start_closing();
+        assert_eq!(c.step(f64::NAN, 0.0, 0.3), 0.3);
+        assert_eq!(c.step(f64::INFINITY, 0.0, 0.3), 0.3);
+        assert_eq!(c.step(-5.0, 0.0, f64::NAN), 0.3);
+        assert_eq!(c.state(), State::Closing);
+        assert_eq!(c.non_finite_steps(), 4);
+    }
+
+    #[test]
+    fn bad_configuration_names_the_parameter() {
+        let d = ControllerConfig::default();
+        let cases: Vec<(ControllerConfig, &str)> = vec![
+            (ControllerConfig { step: 0.0, ..d }, "step"),
+            (
+                ControllerConfig {
+                    step: f64::NAN,
+                    ..d
+                },
+                "step",
+            ),
+            (
+                ControllerConfig {
+                    closed_position: 0.0,
+                    ..d
+                },
+                "closed_position",
+            ),
+            (
+                ControllerConfig {
+                    fstar_window: 0,
+                    ..d
+                },
+                "fstar_window",
+            ),
+            (
+                ControllerConfig {
+                    fstar_bounds: (-1.0, -2.0),
+                    ..d
+                },
+                "fstar_bounds",
+            ),
+            (
+                ControllerConfig {
+                    confirm_frames: 0,
+                    ..d
+                },
+                "confirm_frames",
+            ),
+            (
+                ControllerConfig {
+                    slip_margin: Some(-1.0),
+                    ..d
+                },
+                "slip_margin",
+            ),
+            (
+                ControllerConfig {
+                    timeout_steps: Some(0),
+                    ..d
+                },
+                "timeout_steps",
+            ),
+        ];
+        for (c, name) in cases {
+            match TerminationController::new(c) {
+                Err(Error::InvalidArgument { name: n, .. }) => assert_eq!(n, name),
+                other => panic!("{name}: {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn event_log_is_bounded() {
+        let mut c = TerminationController::new(ControllerConfig {
+            slip_margin: Some(0.0),
+            ..cfg(0.01, 1.0, 0.0)
+        })
+        .unwrap();
+        c.step(0.0, -1.0, 0.0);
+        c.start_closing();
+        for i in 0..1000 {
+            c.step(if i % 2 == 0 { -2.0 } else { 0.0 }, 0.0, 0.1);
+        }
+        assert_eq!(c.events().len(), EVENT_LOG_CAPACITY);
+        assert_eq!(c.events_dropped() as usize + EVENT_LOG_CAPACITY, 1001);
+    }
+
+    fn value() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            8 => -3.0f64..3.0,
+            1 => Just(f64::NAN),
+            1 => Just(f64::INFINITY),
+            1 => Just(f64::NEG_INFINITY),
+        ]
+    }
+
+    proptest! {
+        #[test]
+        fn commands_stay_in_range_and_move_at_most_one_step(
+            closed_up in any::<bool>(),
+            step in 0.01f64..0.5,
+            confirm in 1u32..3,
+            slip in proptest::option::of(0.0f64..1.0),
+            timeout in proptest::option::of(1u64..20),
+            start in 0usize..10,
+            frames in proptest::collection::vec((value(), value(), value()), 1..60),
+        ) {
+            let (closed, open) = if closed_up { (1.0, 0.0) } else { (0.0, 1.0) };
+            let mut c = TerminationController::new(ControllerConfig {
+                step, closed_position: closed, open_position: open,
+                fstar_window: 3, fstar_bounds: (-2.0, -0.1), confirm_frames: confirm,
+                slip_margin: slip, timeout_steps: timeout,
+            }).unwrap();
+            let mut previous: Option<f64> = None;
+            for (t, &(fz, fs, g)) in frames.iter().enumerate() {
+                if t == start { c.start_closing(); }
+                let before = c.state();
+                let held = c.held_position();
+                let cmd = c.step(fz, fs, g);
+                if cmd.is_nan() {
+                    prop_assert!(previous.is_none());
+                    continue;
+                }
+                prop_assert!((0.0..=1.0).contains(&cmd));
+                if before == State::Holding && c.state() == State::Holding {
+                    prop_assert_eq!(Some(cmd), held);
+                }
+                if g.is_finite() && c.held_position() != Some(cmd) {
+                    prop_assert!((cmd - g.clamp(0.0, 1.0)).abs() <= step * (1.0 + 1e-12));
+                }
+                if before != State::Approach && !(fz.is_finite() && g.is_finite()) {
+                    let expected = held.or(if g.is_finite() { Some(g.clamp(0.0, 1.0)) } else { previous });
+                    prop_assert_eq!(Some(cmd), expected);
+                }
+                previous = Some(cmd);
+            }
+        }
+    }
+}

@@ -1,0 +1,17 @@
+//! The grasp-termination controller (SPEC section 5), its offline replay over
+//! recorded episodes and the force-crossing study.
+//!
+//! - [`controller`]: the allocation-free state machine [`TerminationController`].
+//! - [`replay`]: run the controller over many recorded episodes in parallel.
+//! - [`crossing`]: predicted (F̂z vs F̂*) against sensor-reference (Fz vs F*)
+//!   crossings per episode.
+
+pub mod controller;
+pub mod crossing;
+pub mod replay;
+
+pub use controller::{
+    latch_target, ControllerConfig, Event, Reason, State, TerminationController, EVENT_LOG_CAPACITY,
+};
+pub use crossing::{crossing_analysis, CrossingEpisode};
+pub use replay::{replay, ReplayEpisode};
