@@ -6,6 +6,10 @@ A Rust core with a numpy-in/numpy-out Python face for the ZeroTouch method:
   recorded force traces, and the pre-contact mask.
 - :mod:`zerotouch.metrics` -- the paper's episode-level offline metrics, streaming
   accumulation, bootstrap and Wilson intervals, and table reports.
+- :mod:`zerotouch.control` -- the grasp-termination controller
+  (:class:`TerminationController`), offline replay and the force-crossing study;
+  :mod:`zerotouch.plotting` draws the force-crossing and wrench figures (needs
+  the ``plot`` extra).
 - :mod:`zerotouch.synthetic` -- a seeded synthetic grasp-episode generator.
 - :mod:`zerotouch.nn` -- the PyTorch twin for training and export (needs the
   ``torch`` extra; never imported by ``import zerotouch``).
@@ -13,7 +17,8 @@ A Rust core with a numpy-in/numpy-out Python face for the ZeroTouch method:
 
 from __future__ import annotations
 
-from zerotouch import _core
+from zerotouch import _core, control
+from zerotouch._core import TerminationController
 from zerotouch.errors import (
     CheckpointError,
     CheckpointNotFoundError,
@@ -29,4 +34,6 @@ __all__ = [
     "InvalidInputError",
     "CheckpointError",
     "CheckpointNotFoundError",
+    "TerminationController",
+    "control",
 ]

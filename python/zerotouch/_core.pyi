@@ -2,3 +2,115 @@
 from __future__ import annotations
 
 __version__: str
+
+# --- control ---
+from typing import Any, final
+
+import numpy as np
+import numpy.typing as npt
+
+@final
+class TerminationController:
+    def __new__(
+        cls,
+        *,
+        step: float,
+        closed_position: float,
+        open_position: float = 0.0,
+        fstar_window: int = 5,
+        fstar_bounds: tuple[float, float] = ...,
+        confirm_frames: int = 1,
+        slip_margin: float | None = None,
+        timeout_steps: int | None = None,
+    ) -> TerminationController: ...
+    def step(self, fz_hat: float, fstar_hat: float, gripper: float) -> float: ...
+    def start_closing(self) -> None: ...
+    def reset(self) -> None: ...
+    @property
+    def state(self) -> str: ...
+    @property
+    def reason(self) -> str: ...
+    @property
+    def target(self) -> float | None: ...
+    @property
+    def held_position(self) -> float | None: ...
+    @property
+    def step_count(self) -> int: ...
+    @property
+    def non_finite_steps(self) -> int: ...
+    @property
+    def window_len(self) -> int: ...
+    @property
+    def events_dropped(self) -> int: ...
+    @property
+    def events(self) -> list[tuple[int, str, str, str]]: ...
+    @property
+    def config(self) -> dict[str, Any]: ...
+    @property
+    def step_size(self) -> float: ...
+    @property
+    def closed_position(self) -> float: ...
+    @property
+    def open_position(self) -> float: ...
+    @property
+    def direction(self) -> float: ...
+    @property
+    def fstar_window(self) -> int: ...
+    @property
+    def fstar_bounds(self) -> tuple[float, float]: ...
+    @property
+    def confirm_frames(self) -> int: ...
+    @property
+    def slip_margin(self) -> float | None: ...
+    @property
+    def timeout_steps(self) -> int | None: ...
+
+def replay_episodes(
+    fz_hat: Any,
+    fstar_hat: Any,
+    gripper: Any,
+    episode_index: Any,
+    closing_start: Any,
+    *,
+    step: float,
+    closed_position: float,
+    open_position: float = 0.0,
+    fstar_window: int = 5,
+    fstar_bounds: tuple[float, float] = ...,
+    confirm_frames: int = 1,
+    slip_margin: float | None = None,
+    timeout_steps: int | None = None,
+    return_commands: bool = False,
+) -> tuple[
+    npt.NDArray[np.int64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.int64],
+    list[str],
+    list[str],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.float64] | None,
+]: ...
+def crossing_episodes(
+    fz: Any,
+    fz_hat: Any,
+    fstar_hat: Any,
+    episode_index: Any,
+    closing_start: Any,
+    fstar_reference: Any,
+    *,
+    fstar_window: int = 5,
+    fstar_bounds: tuple[float, float] = ...,
+) -> tuple[
+    npt.NDArray[np.int64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.float64],
+]: ...

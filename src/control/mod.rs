@@ -14,4 +14,4 @@ pub use controller::{
     latch_target, ControllerConfig, Event, Reason, State, TerminationController, EVENT_LOG_CAPACITY,
 };
 pub use crossing::{crossing_analysis, CrossingEpisode};
-pub use replay::{replay, ReplayEpisode};
+pub use replay::{closing_start_from_mask, replay, ReplayEpisode};

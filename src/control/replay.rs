@@ -123,6 +123,25 @@ pub fn replay(
     Ok(results.into_iter().map(|(r, _)| r).collect())
 }
 
+/// Per-episode closing-start offsets from a per-frame mask: the offset of each
+/// episode's first true frame, -1 when it has none.
+pub fn closing_start_from_mask(
+    episodes: &Episodes,
+    mask: &[bool],
+    n_frames: usize,
+) -> Result<Vec<i64>> {
+    check_len("closing_start", mask.len(), n_frames)?;
+    Ok((0..episodes.len())
+        .map(|e| {
+            episodes
+                .frames(e)
+                .iter()
+                .position(|&i| mask[i])
+                .map_or(-1, |p| p as i64)
+        })
+        .collect())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

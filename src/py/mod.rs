@@ -9,6 +9,7 @@ use pyo3::prelude::*;
 
 use crate::error::Error;
 
+mod control;
 pub(crate) mod convert;
 
 /// Map a crate [`Error`] to the Python exception classes defined in
@@ -43,5 +44,6 @@ impl From<Error> for PyErr {
 #[pymodule(gil_used = false)]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    control::register(m)?;
     Ok(())
 }
