@@ -330,7 +330,8 @@ def crossing_analysis(
         fz: (N,) recorded (sensor) normal force, N.
         fz_hat: (N,) predicted normal force, N.
         fstar_hat: (N,) per-frame F̂* prediction, N.
-        gripper: (N,) measured gripper position (used only for the F* labels).
+        gripper: (N,) measured gripper position, used only to compute the F* labels
+            (may be None when ``fstar_reference`` and the closing start are given).
         episode_index: (N,) int64 episode id per frame.
         fstar_reference: the reference F*: None (computed with
             :func:`zerotouch.labels.extract_fstar` from ``fz`` and ``gripper``), an
