@@ -162,3 +162,29 @@ def test_bad_input() -> None:
         crossing_analysis(z, z, z, None, e, sample_rate=1.0, timestamp=z, **kw)
     with pytest.raises(InvalidInputError, match="^timestamp"):
         crossing_analysis(z, z, z, None, e, timestamp=z[:2], **kw)
+
+
+def test_bootstrap_intervals_come_from_metrics() -> None:
+    from zerotouch.metrics import bootstrap_ci
+
+    d = make(8, n_episodes=30)
+    ids = np.unique(d["episode_index"])
+    starts = np.array([d["starts"][int(e)] for e in ids])
+    fstar = np.array([d["fstar"][int(e)] for e in ids])
+    r = crossing_analysis(d["fz"], d["fz_hat"], d["fstar_hat"], None, d["episode_index"],
+                          fstar_reference=fstar, closing_start=starts, sample_rate=30.0,
+                          n_resamples=500, confidence=0.9, seed=3)
+    both = np.isfinite(r.error_frames)
+    s = r.summary
+    for name, values in [("error_frames", r.error_frames),
+                         ("abs_error_seconds", np.abs(r.error_seconds)),
+                         ("force_error", r.force_error)]:
+        lo, hi = bootstrap_ci(values[both], n_resamples=500, confidence=0.9, seed=3)
+        assert s[f"{name}_ci"] == (lo, hi)
+        assert lo <= s[name] <= hi
+    # No episode with both crossings: NaN means and NaN intervals.
+    z = np.zeros(6, np.float32)
+    r = crossing_analysis(z, z, z, None, [0] * 6, fstar_reference=[np.nan],
+                          closing_start=[0])
+    assert r.summary["both"] == 0 and math.isnan(r.summary["error_frames"])
+    assert all(math.isnan(v) for v in r.summary["error_frames_ci"])
