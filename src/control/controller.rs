@@ -181,14 +181,7 @@ impl ControllerConfig {
         if self.fstar_window < 1 {
             return Err(Error::invalid("fstar_window", ">= 1", self.fstar_window));
         }
-        let (lo, hi) = self.fstar_bounds;
-        if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
-            return Err(Error::invalid(
-                "fstar_bounds",
-                "finite (lo, hi) with lo <= hi",
-                format!("({lo}, {hi})"),
-            ));
-        }
+        check_fstar_bounds(self.fstar_bounds)?;
         if self.confirm_frames < 1 {
             return Err(Error::invalid(
                 "confirm_frames",
@@ -235,6 +228,19 @@ impl ControllerConfig {
     #[inline]
     fn at_closed(&self, measured: f64) -> bool {
         self.direction() * (self.closed_position - measured) <= 0.0
+    }
+}
+
+/// Check an F̂* clamp: finite `(lo, hi)` with `lo <= hi`.
+pub fn check_fstar_bounds((lo, hi): (f64, f64)) -> Result<()> {
+    if lo.is_finite() && hi.is_finite() && lo <= hi {
+        Ok(())
+    } else {
+        Err(Error::invalid(
+            "fstar_bounds",
+            "finite (lo, hi) with lo <= hi",
+            format!("({lo}, {hi})"),
+        ))
     }
 }
 

@@ -14,7 +14,8 @@
 
 use rayon::prelude::*;
 
-use super::controller::latch_target;
+use super::controller::{check_fstar_bounds, latch_target};
+use super::replay::check_closing_start;
 use crate::episodes::Episodes;
 use crate::error::{check_len, Error, Result};
 
@@ -52,32 +53,12 @@ pub fn crossing_analysis(
     let n = fz.len();
     check_len("fz_hat", fz_hat.len(), n)?;
     check_len("fstar_hat", fstar_hat.len(), n)?;
-    check_len("closing_start", closing_start.len(), episodes.len())?;
     check_len("fstar_reference", fstar.len(), episodes.len())?;
     if fstar_window < 1 {
         return Err(Error::invalid("fstar_window", ">= 1", fstar_window));
     }
-    let (lo, hi) = fstar_bounds;
-    if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
-        return Err(Error::invalid(
-            "fstar_bounds",
-            "finite (lo, hi) with lo <= hi",
-            format!("({lo}, {hi})"),
-        ));
-    }
-    for (e, &k) in closing_start.iter().enumerate() {
-        let len = episodes.frames(e).len() as i64;
-        if k < -1 || k >= len {
-            return Err(Error::invalid(
-                "closing_start",
-                format!(
-                    "a frame offset in [-1, {len}) for episode {}",
-                    episodes.ids()[e]
-                ),
-                k,
-            ));
-        }
-    }
+    check_fstar_bounds(fstar_bounds)?;
+    check_closing_start(episodes, closing_start)?;
     Ok((0..episodes.len())
         .into_par_iter()
         .map(|e| {

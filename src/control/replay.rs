@@ -50,20 +50,7 @@ pub fn replay(
     let n = fz_hat.len();
     check_len("fstar_hat", fstar_hat.len(), n)?;
     check_len("gripper", gripper.len(), n)?;
-    check_len("closing_start", closing_start.len(), episodes.len())?;
-    for (e, &k) in closing_start.iter().enumerate() {
-        let len = episodes.frames(e).len() as i64;
-        if k < -1 || k >= len {
-            return Err(Error::invalid(
-                "closing_start",
-                format!(
-                    "a frame offset in [-1, {len}) for episode {}",
-                    episodes.ids()[e]
-                ),
-                k,
-            ));
-        }
-    }
+    check_closing_start(episodes, closing_start)?;
     let proto = TerminationController::new(*config)?;
     let want = commands.is_some();
     let results: Vec<(ReplayEpisode, Vec<f64>)> = (0..episodes.len())
@@ -121,6 +108,25 @@ pub fn replay(
         }
     }
     Ok(results.into_iter().map(|(r, _)| r).collect())
+}
+
+/// Check per-episode closing-start offsets: one per episode, each in `[-1, len)`.
+pub fn check_closing_start(episodes: &Episodes, closing_start: &[i64]) -> Result<()> {
+    check_len("closing_start", closing_start.len(), episodes.len())?;
+    for (e, &k) in closing_start.iter().enumerate() {
+        let len = episodes.frames(e).len() as i64;
+        if k < -1 || k >= len {
+            return Err(Error::invalid(
+                "closing_start",
+                format!(
+                    "a frame offset in [-1, {len}) for episode {}",
+                    episodes.ids()[e]
+                ),
+                k,
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// Per-episode closing-start offsets from a per-frame mask: the offset of each

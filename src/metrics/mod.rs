@@ -554,7 +554,9 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
                 if v.shape() != [n, 6] {
                     return Err(Error::invalid(
                         name,
-                        format!("shape [{n}, 6] (Fx, Fy, Fz, Mx, My, Mz for each episode_index frame)"),
+                        format!(
+                            "shape [{n}, 6] (Fx, Fy, Fz, Mx, My, Mz for each episode_index frame)"
+                        ),
                         format!("shape {:?}", v.shape()),
                     ));
                 }
