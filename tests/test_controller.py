@@ -484,3 +484,15 @@ def test_properties(
             )
             assert cmd == expected
         previous = cmd
+
+
+def test_step_accepts_ints_and_numpy_scalars() -> None:
+    import numpy as np
+
+    ctl = TerminationController(step=0.25, closed_position=1)
+    assert ctl.step(0, np.float32(-1.0), np.float64(0.0)) == 0.0
+    ctl.start_closing()
+    assert ctl.step(np.float32(0.0), 0, 0) == 0.25
+    with pytest.raises(TypeError):
+        ctl.step(None, 0.0, 0.0)  # type: ignore[arg-type]
+    assert TerminationController.__doc__ and "closed_position" in TerminationController.__doc__

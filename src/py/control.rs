@@ -51,6 +51,28 @@ fn make_config(
 
 /// Grasp-termination controller (SPEC section 5): close one `step` per call while
 /// F̂z > F̂*, stop and hold once F̂z <= F̂* (compression is negative).
+///
+/// States: "approach" (F̂* predictions are collected, the gripper is not moved)
+/// -> start_closing() -> "closing" -> "holding", or "fault". Every command is
+/// clamped between open_position and closed_position; non-finite input never
+/// moves the gripper (see the README section "Grasp-termination controller").
+///
+/// Args:
+///     step: increment per closing call, in gripper units (> 0).
+///     closed_position: fully closed position.
+///     open_position: fully open position (!= closed_position); the closing
+///         direction is sign(closed_position - open_position).
+///     fstar_window: the latched target is the median of the last
+///         fstar_window finite F̂* predictions collected in approach (>= 1).
+///     fstar_bounds: (lo, hi) clamp of the latched target in N (lo <= hi).
+///     confirm_frames: consecutive frames with F̂z <= F̂* needed to stop (>= 1).
+///     slip_margin: in holding, F̂z > F̂* + slip_margin resumes closing
+///         (N, >= 0; None disables).
+///     timeout_steps: closing calls allowed without stopping (>= 1; None
+///         disables); the call that reaches it faults with "timeout".
+///
+/// Raises:
+///     InvalidInputError: a parameter is out of range (the message names it).
 #[pyclass(name = "TerminationController", module = "zerotouch._core")]
 pub struct PyTerminationController {
     inner: TerminationController,
@@ -87,12 +109,23 @@ impl PyTerminationController {
         })
     }
 
-    /// One control tick; returns the commanded gripper position.
+    /// One control tick.
+    ///
+    /// Args:
+    ///     fz_hat: estimated normal force F̂z, N (used in closing/holding).
+    ///     fstar_hat: current F̂* prediction, N (collected in approach when finite).
+    ///     gripper: measured gripper position.
+    ///
+    /// Returns:
+    ///     The commanded gripper position (NaN only if no finite position has
+    ///     been seen since construction or reset).
     fn step(&mut self, fz_hat: f64, fstar_hat: f64, gripper: f64) -> f64 {
         self.inner.step(fz_hat, fstar_hat, gripper)
     }
 
-    /// Latch the target and start closing (no effect outside "approach").
+    /// Latch the target (median of the window, clamped to fstar_bounds) and
+    /// enter "closing"; with no finite prediction, enter "fault" ("no_target").
+    /// No effect outside "approach".
     fn start_closing(&mut self) {
         self.inner.start_closing()
     }
@@ -102,34 +135,45 @@ impl PyTerminationController {
         self.inner.reset()
     }
 
+    /// "approach", "closing", "holding" or "fault".
     #[getter]
     fn state(&self) -> &'static str {
         self.inner.state().as_str()
     }
+    /// Why the current state was entered: "", "start_closing", "target_reached",
+    /// "no_target", "closed_without_target", "timeout" or "slip".
     #[getter]
     fn reason(&self) -> &'static str {
         self.inner.reason().as_str()
     }
+    /// The latched target F̂* in N, or None.
     #[getter]
     fn target(&self) -> Option<f64> {
         self.inner.target()
     }
+    /// The position commanded in holding/fault, or None.
     #[getter]
     fn held_position(&self) -> Option<f64> {
         self.inner.held_position()
     }
+    /// Number of step() calls since construction or reset.
     #[getter]
     fn step_count(&self) -> u64 {
         self.inner.step_count()
     }
+    /// Number of step() calls whose decision input was not finite.
     #[getter]
     fn non_finite_steps(&self) -> u64 {
         self.inner.non_finite_steps()
     }
+    /// Number of finite F̂* predictions in the window.
     #[getter]
     fn window_len(&self) -> usize {
         self.inner.window_len()
     }
+    /// Number of old events dropped from the full event log.
+    /// Transitions, oldest first: (step_index, from_state, to_state, reason);
+    /// only the latest 256 are kept.
     #[getter]
     fn events_dropped(&self) -> u64 {
         self.inner.events_dropped()
@@ -147,6 +191,7 @@ impl PyTerminationController {
         }
         Ok(list)
     }
+    /// The configuration as keyword arguments (for a new controller or replay).
     #[getter]
     fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let c = self.inner.config();
@@ -161,38 +206,47 @@ impl PyTerminationController {
         d.set_item("timeout_steps", c.timeout_steps)?;
         Ok(d)
     }
+    /// The closing increment (the `step` argument).
     #[getter(step_size)]
     fn step_size(&self) -> f64 {
         self.inner.config().step
     }
+    /// Fully closed position.
     #[getter]
     fn closed_position(&self) -> f64 {
         self.inner.config().closed_position
     }
+    /// Fully open position.
     #[getter]
     fn open_position(&self) -> f64 {
         self.inner.config().open_position
     }
+    /// Closing direction: sign(closed_position - open_position).
     #[getter]
     fn direction(&self) -> f64 {
         self.inner.config().direction()
     }
+    /// F̂* window length.
     #[getter]
     fn fstar_window(&self) -> usize {
         self.inner.config().fstar_window
     }
+    /// (lo, hi) clamp of the latched target, N.
     #[getter]
     fn fstar_bounds(&self) -> (f64, f64) {
         self.inner.config().fstar_bounds
     }
+    /// Consecutive frames needed to stop.
     #[getter]
     fn confirm_frames(&self) -> u32 {
         self.inner.config().confirm_frames
     }
+    /// Slip margin in N, or None.
     #[getter]
     fn slip_margin(&self) -> Option<f64> {
         self.inner.config().slip_margin
     }
+    /// Closing-call limit, or None.
     #[getter]
     fn timeout_steps(&self) -> Option<u64> {
         self.inner.config().timeout_steps
