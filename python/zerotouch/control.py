@@ -130,7 +130,7 @@ class ReplayResult:
         Returns:
             One row per episode (``commands`` is left out).
         """
-        import pandas as pd
+        import pandas as pd  # type: ignore[import-untyped]
 
         return pd.DataFrame(
             {
@@ -256,7 +256,7 @@ class CrossingAnalysis:
         Returns:
             One row per episode.
         """
-        import pandas as pd
+        import pandas as pd  # type: ignore[import-untyped]
 
         return pd.DataFrame({n: getattr(self, n) for n in [
             "episode", "closing_start", "fstar", "fstar_hat", "predicted_frame",
@@ -397,7 +397,7 @@ def crossing_analysis(
                 f"timestamp: expected shape ({np.asarray(episode_index).shape[0]},), "
                 f"found {t.shape}"
             )
-        error_seconds = np.full(len(episode), np.nan)
+        error_seconds: npt.NDArray[np.float64] = np.full(len(episode), np.nan)
         error_seconds[both] = t[pred_idx[both]] - t[ref_idx[both]]
     elif sample_rate is not None:
         error_seconds = error_frames / float(sample_rate)
