@@ -47,7 +47,7 @@ class ObjectSpec:
     size: tuple[float, ...]
     mass: float
     friction: float
-    torsional_friction: float = 0.004
+    torsional_friction: float = 0.006
     solref: tuple[float, float] = (0.004, 1.0)
     solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.002, 0.5, 2.0)
     compression_limit: float = float("inf")
@@ -130,11 +130,12 @@ BOX = ObjectSpec(
     mass=0.20,
     friction=0.60,
     solref=(0.006, 1.0),
-    compression_limit=30.0,
+    compression_limit=45.0,
     appearance="box",
     rgba=(0.75, 0.55, 0.30, 1.0),
 )
-"""A cardboard box (seen object), stood upright, pinched across its 5 cm width."""
+"""A sturdy cardboard box (seen object), stood upright, pinched across its 5 cm
+width; it survives the gripper's stall force."""
 
 BOTTLE = ObjectSpec(
     name="bottle",

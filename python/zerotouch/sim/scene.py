@@ -226,7 +226,7 @@ def scene_xml(
     cam_pos = f"-0.03 0 {-g.finger_length + 0.002:.6g}"
     return f"""<mujoco model="zerotouch_grasp">
   <compiler angle="degree" autolimits="true"/>
-  <option timestep="{timestep:.6g}" integrator="implicitfast" cone="elliptic" impratio="10"
+  <option timestep="{timestep:.6g}" integrator="implicitfast" cone="elliptic" impratio="10" noslip_iterations="4"
           gravity="0 0 -9.81"/>
   <visual><global offwidth="640" offheight="480"/></visual>
   <worldbody>
