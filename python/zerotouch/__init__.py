@@ -17,7 +17,7 @@ A Rust core with a numpy-in/numpy-out Python face for the ZeroTouch method:
 
 from __future__ import annotations
 
-from zerotouch import _core, control
+from zerotouch import _core, control, metrics, report
 from zerotouch._core import TerminationController
 from zerotouch.errors import (
     CheckpointError,
@@ -36,4 +36,6 @@ __all__ = [
     "CheckpointNotFoundError",
     "TerminationController",
     "control",
+    "metrics",
+    "report",
 ]
