@@ -15,7 +15,10 @@ def _build_parser() -> argparse.ArgumentParser:
         description="ZeroTouch: force-aware grasping from vision (Rust core).",
     )
     parser.add_argument("--version", action="version", version=f"zerotouch {zerotouch.__version__}")
-    parser.add_subparsers(dest="command", metavar="COMMAND")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    from zerotouch.sim.cli import add_subcommand as add_grasp_bench
+
+    add_grasp_bench(subparsers)
     return parser
 
 
