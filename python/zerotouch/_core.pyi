@@ -115,7 +115,7 @@ def crossing_episodes(
     npt.NDArray[np.float64],
 ]: ...
 # --- metrics ---
-from typing import Any
+from typing import Any, final
 
 
 def wrench_table(
@@ -135,6 +135,7 @@ def fstar_table(
 ) -> dict[str, Any]: ...
 def reduction_percent(baseline: float, value: float) -> float: ...
 
+@final
 class MetricsState:
     def __new__(
         cls, *, deformation_scale: Any = None, contact_threshold: float = 0.2
