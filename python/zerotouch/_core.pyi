@@ -114,6 +114,8 @@ def crossing_episodes(
     npt.NDArray[np.int64],
     npt.NDArray[np.float64],
 ]: ...
+
+
 # --- metrics ---
 from typing import Any, final
 
