@@ -148,6 +148,7 @@ def crossing_episodes(
     npt.NDArray[np.float64],
 ]: ...
 
+
 # --- metrics ---
 
 
