@@ -1,0 +1,111 @@
+"""A frozen, deterministic patch encoder: wrist RGB images -> (N, 384) visual tokens.
+
+ZeroTouch deployments encode the wrist image with a frozen **DINOv2 ViT-S/14**
+backbone and feed its 384-d patch tokens to the decoder. No pretrained weights can be
+downloaded here, so the simulated pipeline uses :class:`PatchEncoder`, a stand-in
+with the same interface and output layout:
+
+1. the image (H, W, 3) uint8 is scaled to [0, 1] and normalised with the ImageNet
+   mean/std (as DINOv2's preprocessing does);
+2. it is cut into non-overlapping ``patch x patch`` patches in row-major order
+   (``N = (H // patch) * (W // patch)`` tokens; a remainder border is dropped);
+3. each flattened patch (``3 * patch^2`` values, channel-last) goes through a fixed
+   two-layer random projection ``t = LN(W2 tanh(W1 x + b1) + P)`` where ``W1``
+   (``hidden x 3 patch^2``), ``b1`` and ``W2`` (``384 x hidden``) are drawn once from
+   ``numpy.random.default_rng(seed)`` (Gaussian, variance-preserving scale), ``P`` is
+   a fixed 2-D sine/cosine embedding of the patch's grid position (so tokens carry
+   their location, like DINOv2 tokens do) and ``LN`` is a parameter-free layer norm
+   over the 384 features (DINOv2 ends with a LayerNorm too).
+
+Nothing is trained: the same seed gives bit-identical tokens on every machine. The
+decoder never depends on ``N`` or on how the tokens were made, so real DINOv2 ViT-S/14
+patch tokens (``(N, 384)``, e.g. 256 tokens for a 224x224 image) drop in unchanged:
+train and infer with them instead and nothing else changes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["PatchEncoder", "TOKEN_DIM"]
+
+TOKEN_DIM = 384
+_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
+_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
+
+
+def _position_embedding(rows: int, cols: int, dim: int) -> NDArray[np.float32]:
+    """Fixed 2-D sine/cosine position embedding, (rows * cols, dim)."""
+    quarter = dim // 4
+    omega = 1.0 / (10000.0 ** (np.arange(quarter, dtype=np.float64) / quarter))
+    r, c = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
+    out_r = r.reshape(-1, 1) * omega[None]
+    out_c = c.reshape(-1, 1) * omega[None]
+    emb = np.concatenate([np.sin(out_r), np.cos(out_r), np.sin(out_c), np.cos(out_c)], axis=1)
+    return emb.astype(np.float32)
+
+
+class PatchEncoder:
+    """Frozen random patch projection producing DINOv2-shaped (N, 384) tokens.
+
+    Args:
+        patch: patch size in pixels (DINOv2 ViT-S/14 uses 14).
+        hidden: width of the hidden random layer.
+        seed: seed of the fixed weights.
+        dim: token width (384 = DINOv2 ViT-S).
+    """
+
+    def __init__(self, patch: int = 8, hidden: int = 256, seed: int = 0, dim: int = TOKEN_DIM) -> None:
+        if patch < 1 or hidden < 1 or dim < 4 or dim % 4:
+            raise ValueError(f"patch, hidden, dim: expected patch >= 1, hidden >= 1, dim % 4 == 0, found {patch}, {hidden}, {dim}")
+        self.patch = int(patch)
+        self.hidden = int(hidden)
+        self.seed = int(seed)
+        self.dim = int(dim)
+        rng = np.random.default_rng(seed)
+        fan_in = 3 * patch * patch
+        self._w1 = (rng.standard_normal((fan_in, hidden)) / np.sqrt(fan_in)).astype(np.float32)
+        self._b1 = (0.1 * rng.standard_normal(hidden)).astype(np.float32)
+        self._w2 = (rng.standard_normal((hidden, dim)) / np.sqrt(hidden)).astype(np.float32)
+
+    def num_tokens(self, height: int, width: int) -> int:
+        """Number of tokens for an image of ``height x width`` pixels."""
+        return (height // self.patch) * (width // self.patch)
+
+    def __call__(self, images: ArrayLike, *, batch: int = 256) -> NDArray[np.float32]:
+        """Encode images.
+
+        Args:
+            images: (H, W, 3) or (B, H, W, 3) uint8 RGB (floats are taken as [0, 1]).
+            batch: images per internal chunk (bounds memory).
+
+        Returns:
+            (N, 384) tokens for one image, (B, N, 384) for a batch, float32.
+        """
+        arr = np.asarray(images)
+        single = arr.ndim == 3
+        if single:
+            arr = arr[None]
+        if arr.ndim != 4 or arr.shape[-1] != 3:
+            raise ValueError(f"images: expected (H, W, 3) or (B, H, W, 3), found {arr.shape}")
+        b, h, w, _ = arr.shape
+        p = self.patch
+        rows, cols = h // p, w // p
+        if rows == 0 or cols == 0:
+            raise ValueError(f"images: expected at least {p}x{p} pixels, found {h}x{w}")
+        pos = _position_embedding(rows, cols, self.dim)
+        out = np.empty((b, rows * cols, self.dim), dtype=np.float32)
+        for s in range(0, b, batch):
+            chunk = arr[s : s + batch, : rows * p, : cols * p]
+            x = chunk.astype(np.float32)
+            if np.issubdtype(chunk.dtype, np.integer):
+                x /= 255.0
+            x = (x - _MEAN) / _STD
+            n = x.shape[0]
+            x = x.reshape(n, rows, p, cols, p, 3).transpose(0, 1, 3, 2, 4, 5).reshape(n, rows * cols, -1)
+            t = np.tanh(x @ self._w1 + self._b1) @ self._w2 + pos
+            t -= t.mean(axis=-1, keepdims=True)
+            t /= np.sqrt((t * t).mean(axis=-1, keepdims=True) + 1e-6)
+            out[s : s + n] = t
+        return out[0] if single else out
