@@ -12,6 +12,7 @@
 pub mod control;
 pub mod episodes;
 pub mod error;
+pub mod model;
 
 pub use error::{Error, Result};
 
