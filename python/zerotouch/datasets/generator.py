@@ -15,7 +15,8 @@ Each episode is one scripted grasp in :class:`zerotouch.sim.scene.GraspEnv`, rec
 
 The required grip force is the friction-limited force to carry the object with both
 pads, times a safety factor, raised for off-centre grasps (a lever arm about the
-pinch axis): ``F = safety * m g / (2 mu) * (1 + lever_gain * |offset|)`` -- it
+pinch axis), capped below the object's compression limit:
+``F = min(safety * m g / (2 mu) * (1 + lever_gain * |offset|), limit_fraction * limit)`` -- it
 depends on the (visible) object and grasp configuration, and on the (invisible) mass.
 
 Per frame the dataset stores the wrist-camera RGB image (headless ``mujoco.Renderer``,
@@ -113,6 +114,8 @@ class GeneratorConfig:
         lift_hold_frames: frames held after the lift.
         safety: safety factor of the required grip force.
         lever_gain: growth of the grip force per metre of grasp offset.
+        limit_fraction: the grip force never exceeds this fraction of the object's
+            compression limit (the operator does not crush the object).
         max_closing_frames: closing gives up after this many frames.
         pad: the elastic-pad model.
     """
@@ -125,8 +128,9 @@ class GeneratorConfig:
     settle_frames: int = 10
     lift: float = 0.05
     lift_hold_frames: int = 6
-    safety: float = 2.0
-    lever_gain: float = 8.0
+    safety: float = 5.0
+    lever_gain: float = 10.0
+    limit_fraction: float = 0.8
     max_closing_frames: int = 60
     pad: PadModel = PadModel(height=0.030, width=0.024)
 
@@ -208,7 +212,8 @@ def _grasp_pose(spec: EpisodeSpec, obj: Any) -> Any:
 
 def required_force(obj: Any, spec: EpisodeSpec, config: GeneratorConfig) -> float:
     """The grip force (N, > 0) the scripted closure squeezes to (see module doc)."""
-    return float(config.safety * obj.mass * 9.81 / (2.0 * obj.friction) * (1.0 + config.lever_gain * abs(spec.offset)))
+    force = config.safety * obj.mass * 9.81 / (2.0 * obj.friction) * (1.0 + config.lever_gain * abs(spec.offset))
+    return float(min(force, config.limit_fraction * obj.compression_limit))
 
 
 class _Recorder:
