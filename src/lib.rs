@@ -14,6 +14,7 @@ pub mod episodes;
 pub mod error;
 pub mod labels;
 pub mod model;
+pub mod metrics;
 
 pub use error::{Error, Result};
 
