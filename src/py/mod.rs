@@ -9,6 +9,7 @@ use pyo3::prelude::*;
 
 use crate::error::Error;
 
+mod control;
 pub(crate) mod convert;
 mod labels;
 mod metrics;
@@ -47,5 +48,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     labels::register(m)?;
     metrics::register(m)?;
+    control::register(m)?;
     Ok(())
 }
