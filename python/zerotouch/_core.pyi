@@ -3,29 +3,8 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-import numpy as np
-import numpy.typing as npt
-
 __version__: str
 
-# --- labels ---
-def extract_fstar(
-    fz: npt.ArrayLike,
-    gripper: npt.ArrayLike,
-    episode_index: npt.ArrayLike,
-    *,
-    success: npt.ArrayLike | Mapping[int, bool] | None = None,
-    contact: npt.ArrayLike | None = None,
-    contact_threshold: float | None = None,
-    stable_tol: float | None = None,
-    stable_frames: int | None = None,
-    settle_delay: int | None = None,
-    min_frames: int | None = None,
-) -> tuple[
-    npt.NDArray[np.int64],
-    npt.NDArray[np.float32],
-    npt.NDArray[np.bool_],
-    npt.NDArray[np.int64],
 # --- control ---
 from typing import Any, final
 
@@ -94,6 +73,7 @@ def replay_episodes(
     gripper: Any,
     episode_index: Any,
     closing_start: Any,
+    *,
     step: float,
     closed_position: float,
     open_position: float = 0.0,
@@ -103,18 +83,39 @@ def replay_episodes(
     slip_margin: float | None = None,
     timeout_steps: int | None = None,
     return_commands: bool = False,
+) -> tuple[
+    npt.NDArray[np.int64],
     npt.NDArray[np.int64],
     npt.NDArray[np.int64],
     npt.NDArray[np.int64],
     list[str],
+    list[str],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.float64] | None,
 ]: ...
-def precontact_mask(
-    fz: npt.ArrayLike,
-    episode_index: npt.ArrayLike,
+def crossing_episodes(
+    fz: Any,
+    fz_hat: Any,
+    fstar_hat: Any,
+    episode_index: Any,
+    closing_start: Any,
+    fstar_reference: Any,
     *,
-    contact_threshold: float | None = None,
-    contact: npt.ArrayLike | None = None,
-) -> npt.NDArray[np.bool_]: ...
+    fstar_window: int = 5,
+    fstar_bounds: tuple[float, float] = ...,
+) -> tuple[
+    npt.NDArray[np.int64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.float64],
+]: ...
 # --- metrics ---
 from typing import Any
 
@@ -129,6 +130,7 @@ def fstar_table(
     pred_fstar: Any,
     reference: Any,
     episode_index: Any,
+    *,
     eligible: Any = None,
     fz: Any = None,
     contact_threshold: float = 0.2,
@@ -162,26 +164,34 @@ class MetricsState:
     def from_bytes(state: bytes) -> MetricsState: ...
     def __len__(self) -> int: ...
     def __reduce__(self) -> tuple[Any, tuple[bytes]]: ...
-    list[str],
-    npt.NDArray[np.float64],
-    npt.NDArray[np.float64],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.float64] | None,
-def crossing_episodes(
-    fz: Any,
-    fz_hat: Any,
-    fstar_hat: Any,
-    closing_start: Any,
-    fstar_reference: Any,
-    fstar_window: int = 5,
-    fstar_bounds: tuple[float, float] = ...,
+
+# --- labels ---
+def extract_fstar(
+    fz: npt.ArrayLike,
+    gripper: npt.ArrayLike,
+    episode_index: npt.ArrayLike,
+    *,
+    success: npt.ArrayLike | Mapping[int, bool] | None = None,
+    contact: npt.ArrayLike | None = None,
+    contact_threshold: float | None = None,
+    stable_tol: float | None = None,
+    stable_frames: int | None = None,
+    settle_delay: int | None = None,
+    min_frames: int | None = None,
 ) -> tuple[
     npt.NDArray[np.int64],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.float64],
-    npt.NDArray[np.float64],
-    npt.NDArray[np.int64],
+    npt.NDArray[np.float32],
+    npt.NDArray[np.bool_],
     npt.NDArray[np.int64],
     npt.NDArray[np.int64],
     npt.NDArray[np.int64],
-    npt.NDArray[np.float64],
+    npt.NDArray[np.int64],
+    list[str],
+]: ...
+def precontact_mask(
+    fz: npt.ArrayLike,
+    episode_index: npt.ArrayLike,
+    *,
+    contact_threshold: float | None = None,
+    contact: npt.ArrayLike | None = None,
+) -> npt.NDArray[np.bool_]: ...
