@@ -297,6 +297,7 @@ def record_episode(spec: EpisodeSpec, config: GeneratorConfig = GeneratorConfig(
             env.step(command)
             frames.append(rec.frame(command))
         # closing: advance the command until the required force is reached
+        closing_start = len(frames)
         reached = False
         for _ in range(config.max_closing_frames):
             command = min(1.0, command + config.close_step)
@@ -332,6 +333,7 @@ def record_episode(spec: EpisodeSpec, config: GeneratorConfig = GeneratorConfig(
         "roll": spec.roll,
         "yaw": spec.yaw,
         "required_force": target,
+        "closing_start": closing_start,
         "success": success,
         "lifted": lifted,
     }
