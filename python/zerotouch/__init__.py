@@ -18,7 +18,7 @@ A Rust core with a numpy-in/numpy-out Python face for the ZeroTouch method:
 from __future__ import annotations
 
 from zerotouch import _core, control, labels, metrics, report, synthetic
-from zerotouch._core import TerminationController
+from zerotouch._core import ContactDecoder, Prediction, TerminationController
 from zerotouch.errors import (
     CheckpointError,
     CheckpointNotFoundError,
@@ -40,4 +40,6 @@ __all__ = [
     "report",
     "TerminationController",
     "control",
+    "ContactDecoder",
+    "Prediction",
 ]

@@ -6,6 +6,8 @@ from collections.abc import Mapping
 __version__: str
 
 # --- control ---
+# --- decoder ---
+import os
 from typing import Any, final
 
 import numpy as np
@@ -195,3 +197,39 @@ def precontact_mask(
     contact_threshold: float | None = None,
     contact: npt.ArrayLike | None = None,
 ) -> npt.NDArray[np.bool_]: ...
+class Prediction:
+    """The outputs of ContactDecoder.predict (float32 arrays)."""
+
+    @property
+    def deformation(self) -> npt.NDArray[np.float32] | None: ...
+    @property
+    def contact(self) -> npt.NDArray[np.float32] | None: ...
+    @property
+    def wrench(self) -> npt.NDArray[np.float32]: ...
+    @property
+    def fstar(self) -> npt.NDArray[np.float32]: ...
+    @property
+    def latent(self) -> npt.NDArray[np.float32]: ...
+    @property
+    def attention(self) -> npt.NDArray[np.float32] | None: ...
+
+@final
+class ContactDecoder:
+    """The FiLM-conditioned cross-attention ContactDecoder (Rust inference)."""
+
+    @staticmethod
+    def load(path: str | os.PathLike[str], *, num_threads: int | None = None) -> ContactDecoder: ...
+    @property
+    def config(self) -> dict[str, Any]: ...
+    @property
+    def variant(self) -> str: ...
+    @property
+    def num_threads(self) -> int: ...
+    def predict(
+        self,
+        visual: npt.ArrayLike,
+        gripper: npt.ArrayLike,
+        gravity: npt.ArrayLike,
+        *,
+        return_attention: bool = False,
+    ) -> Prediction: ...

@@ -13,6 +13,7 @@ mod control;
 pub(crate) mod convert;
 mod labels;
 mod metrics;
+mod decoder;
 
 /// Map a crate [`Error`] to the Python exception classes defined in
 /// `zerotouch/errors.py` (all subclasses of `zerotouch.ZeroTouchError`).
@@ -49,5 +50,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     labels::register(m)?;
     metrics::register(m)?;
     control::register(m)?;
+    decoder::register(m)?;
     Ok(())
 }
