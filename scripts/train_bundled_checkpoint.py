@@ -36,6 +36,7 @@ def main() -> int:
     parser.add_argument("--train-episodes", type=int, default=64)
     parser.add_argument("--val-episodes", type=int, default=12)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--stride", type=int, default=2, help="train on every n-th frame (consecutive frames are near-duplicates)")
     parser.add_argument("--variants", nargs="*", default=list(VARIANTS))
     args = parser.parse_args()
 
@@ -46,12 +47,12 @@ def main() -> int:
         specs = [s for s in episode_specs(args.train_episodes, args.val_episodes, 0, seed=args.seed)]
         root = generate_dataset(tmp / "data", specs, gen)
         ds = load_lerobot(root)
-        tr, va = prepare(ds.split("train")), prepare(ds.split("validation"))
+        tr, va = prepare(ds.split("train")).take(slice(None, None, args.stride)), prepare(ds.split("validation"))
         print(f"dataset: {len(tr)} train / {len(va)} validation frames, {time.perf_counter() - t0:.0f} s", flush=True)
         args.out.mkdir(parents=True, exist_ok=True)
         summary = {
             "generator": {k: v for k, v in asdict(gen).items() if k != "pad"},
-            "dataset": {"train_episodes": args.train_episodes, "validation_episodes": args.val_episodes, "seed": args.seed,
+            "dataset": {"train_episodes": args.train_episodes, "validation_episodes": args.val_episodes, "seed": args.seed, "stride": args.stride,
                         "train_frames": len(tr), "validation_frames": len(va)},
             "encoder": {"name": "PatchEncoder", "patch": 16, "hidden": 256, "seed": 0},
             "variants": {},

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from zerotouch import _core, control, labels, metrics, report, synthetic
 from zerotouch._core import ContactDecoder, Prediction, TerminationController
+from zerotouch.data import default_checkpoint_path
 from zerotouch.errors import (
     CheckpointError,
     CheckpointNotFoundError,
@@ -29,6 +30,7 @@ from zerotouch.errors import (
 __version__: str = _core.__version__
 
 __all__ = [
+    "default_checkpoint_path",
     "__version__",
     "ZeroTouchError",
     "InvalidInputError",

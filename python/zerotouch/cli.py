@@ -15,8 +15,39 @@ def _build_parser() -> argparse.ArgumentParser:
         description="ZeroTouch: force-aware grasping from vision (Rust core).",
     )
     parser.add_argument("--version", action="version", version=f"zerotouch {zerotouch.__version__}")
-    parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    demo = sub.add_parser(
+        "demo",
+        help="end-to-end demo: simulate data, Rust inference, tables, replay, closed loop",
+        description="Simulate a small visuo-tactile grasp dataset in MuJoCo, run the bundled "
+        "decoders in Rust, and write the paper's tables, a controller replay, a short "
+        "closed-loop run and figures to an output folder.",
+    )
+    demo.add_argument("--out", default="zerotouch-demo", help="output folder (default: %(default)s)")
+    demo.add_argument("--episodes", type=int, nargs=3, default=(12, 6, 6), metavar=("TRAIN", "VAL", "TEST"),
+                      help="episodes to simulate per split (default: 12 6 6)")
+    demo.add_argument("--closed-loop-trials", type=int, default=2, help="closed-loop trials per condition and method")
+    demo.add_argument("--seed", type=int, default=7, help="seed of the simulated dataset")
+    demo.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    demo.set_defaults(func=_demo)
     return parser
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from zerotouch.pipeline import run_pipeline_demo
+
+    metrics = run_pipeline_demo(
+        args.out,
+        episodes=tuple(args.episodes),
+        closed_loop_trials=args.closed_loop_trials,
+        seed=args.seed,
+        progress=not args.no_progress,
+    )
+    print(metrics["tables"]["offline"])
+    print()
+    print(metrics["tables"]["ablation"])
+    print(f"\nreport: {args.out}/report.md ({metrics['seconds']['total']:.0f} s)")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

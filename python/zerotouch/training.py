@@ -101,6 +101,10 @@ class TrainingData:
     def __len__(self) -> int:
         return int(self.gripper.shape[0])
 
+    def take(self, index: NDArray[np.integer[Any]] | slice) -> TrainingData:
+        """The frames at ``index`` (e.g. ``slice(None, None, 2)`` for every other frame)."""
+        return TrainingData(*(getattr(self, f)[index] for f in self.__dataclass_fields__))
+
 
 @dataclass
 class TrainResult:

@@ -1,0 +1,169 @@
+"""LeRobot v3.0 writer/reader round trips and the simulated-episode generator."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+
+from zerotouch.datasets import load_lerobot, write_lerobot
+from zerotouch.datasets.lerobot import WRENCH_NAMES
+
+FEATURES = {
+    "observation.images.wrist": {"dtype": "image", "shape": [16, 16, 3], "names": ["height", "width", "channels"]},
+    "observation.state": {"dtype": "float32", "shape": [1], "names": ["gripper"]},
+    "observation.gravity": {"dtype": "float32", "shape": [3], "names": ["gx", "gy", "gz"]},
+    "observation.wrench": {"dtype": "float32", "shape": [6], "names": WRENCH_NAMES},
+    "observation.tactile.deformation": {"dtype": "float32", "shape": [18, 24, 3], "names": ["rows", "cols", "c"]},
+    "observation.tactile.contact": {"dtype": "float32", "shape": [18, 24], "names": ["rows", "cols"]},
+    "action": {"dtype": "float32", "shape": [1], "names": ["gripper"]},
+}
+
+
+def _episodes(lengths, seed=0):
+    rng = np.random.default_rng(seed)
+    out = []
+    for t in lengths:
+        out.append({
+            "observation.images.wrist": rng.integers(0, 256, (t, 16, 16, 3), dtype=np.uint8),
+            "observation.state": rng.random((t, 1), dtype=np.float32),
+            "observation.gravity": rng.standard_normal((t, 3)).astype(np.float32),
+            "observation.wrench": rng.standard_normal((t, 6)).astype(np.float32),
+            "observation.tactile.deformation": rng.standard_normal((t, 18, 24, 3)).astype(np.float32),
+            "observation.tactile.contact": rng.random((t, 18, 24), dtype=np.float32),
+            "action": rng.random(t, dtype=np.float32),
+        })
+    return out
+
+
+@pytest.fixture
+def written(tmp_path):
+    eps = _episodes([4, 6, 3])
+    meta = [{"split": "train", "success": True}, {"split": "validation", "success": False}, {"split": "test", "success": True}]
+    root = write_lerobot(tmp_path / "ds", eps, FEATURES, fps=20, tasks=["a", "b", "a"], meta=meta,
+                         splits={"train": (0, 1), "validation": (1, 2), "test": (2, 3)})
+    return root, eps
+
+
+def test_layout_and_info(written) -> None:
+    root, eps = written
+    info = json.loads((root / "meta" / "info.json").read_text())
+    assert info["codebase_version"] == "v3.0"
+    assert info["fps"] == 20 and info["total_episodes"] == 3 and info["total_frames"] == 13 and info["total_tasks"] == 2
+    assert info["data_path"] == "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+    assert info["splits"] == {"train": "0:1", "validation": "1:2", "test": "2:3"}
+    for k in ("index", "episode_index", "frame_index", "timestamp", "task_index", *FEATURES):
+        assert k in info["features"]
+    assert info["features"]["observation.tactile.deformation"]["shape"] == [18, 24, 3]
+    data = pq.read_table(root / "data/chunk-000/file-000.parquet").to_pandas()
+    assert data["index"].tolist() == list(range(13))
+    assert data["episode_index"].tolist() == [0] * 4 + [1] * 6 + [2] * 3
+    assert data["frame_index"].tolist() == [*range(4), *range(6), *range(3)]
+    np.testing.assert_allclose(data["timestamp"], np.r_[np.arange(4), np.arange(6), np.arange(3)] / 20, rtol=1e-6)
+    assert data["task_index"].tolist() == [0] * 4 + [1] * 6 + [0] * 3
+    ep = pd.read_parquet(root / "meta/episodes/chunk-000/file-000.parquet")
+    assert ep["length"].tolist() == [4, 6, 3]
+    assert ep["dataset_from_index"].tolist() == [0, 4, 10] and ep["dataset_to_index"].tolist() == [4, 10, 13]
+    assert [list(t) for t in ep["tasks"]] == [["a"], ["b"], ["a"]]
+    tasks = pd.read_parquet(root / "meta/tasks.parquet")
+    assert tasks.loc["b", "task_index"] == 1
+
+
+def test_stats_match_numpy(written) -> None:
+    root, eps = written
+    stats = json.loads((root / "meta" / "stats.json").read_text())
+    w = np.concatenate([e["observation.wrench"] for e in eps]).astype(np.float64)
+    np.testing.assert_allclose(stats["observation.wrench"]["mean"], w.mean(0), rtol=1e-6)
+    np.testing.assert_allclose(stats["observation.wrench"]["std"], w.std(0), rtol=1e-6)
+    np.testing.assert_allclose(stats["observation.wrench"]["min"], w.min(0))
+    assert stats["observation.wrench"]["count"] == [13]
+    img = np.concatenate([e["observation.images.wrist"] for e in eps]) / 255.0
+    np.testing.assert_allclose(np.array(stats["observation.images.wrist"]["mean"]).reshape(3), img.mean((0, 1, 2)), rtol=1e-6)
+    assert np.array(stats["observation.tactile.deformation"]["mean"]).shape == (18, 24, 3)
+
+
+def test_reader_round_trip(written) -> None:
+    root, eps = written
+    ds = load_lerobot(root)
+    cat = lambda k: np.concatenate([e[k] for e in eps])  # noqa: E731
+    assert len(ds) == 13 and ds.fps == 20
+    np.testing.assert_array_equal(ds.gripper, cat("observation.state")[:, 0])
+    np.testing.assert_array_equal(ds.gravity, cat("observation.gravity"))
+    np.testing.assert_array_equal(ds.wrench, cat("observation.wrench"))
+    np.testing.assert_array_equal(ds.fz, cat("observation.wrench")[:, 2])
+    np.testing.assert_array_equal(ds.deformation, cat("observation.tactile.deformation"))
+    np.testing.assert_array_equal(ds.contact, cat("observation.tactile.contact"))
+    np.testing.assert_array_equal(ds.action, cat("action"))
+    np.testing.assert_array_equal(ds.images([0, 5, 12]), cat("observation.images.wrist")[[0, 5, 12]])
+    assert ds.episodes["split"].tolist() == ["train", "validation", "test"]
+    assert ds.episode_values("success").tolist() == [True] * 4 + [False] * 6 + [True] * 3
+
+
+def test_reader_splits(written) -> None:
+    root, eps = written
+    val = load_lerobot(root, split="validation")
+    assert len(val) == 6 and set(val.episode_index) == {1}
+    np.testing.assert_array_equal(val.wrench, eps[1]["observation.wrench"])
+    np.testing.assert_array_equal(val.images([2]), eps[1]["observation.images.wrist"][[2]])
+    with pytest.raises(ValueError, match="split"):
+        load_lerobot(root, split="nope")
+
+
+def test_reader_uses_info_splits_without_episode_column(tmp_path) -> None:
+    eps = _episodes([2, 3, 2])
+    root = write_lerobot(tmp_path / "d", eps, FEATURES, fps=10, tasks=["t"] * 3, splits={"train": (0, 2), "test": (2, 3)})
+    ds = load_lerobot(root)
+    assert ds.episodes["split"].tolist() == ["train", "train", "test"]
+
+
+def test_writer_and_reader_reject_bad_input(tmp_path) -> None:
+    bad = _episodes([3])
+    bad[0]["observation.wrench"] = bad[0]["observation.wrench"][:, :5]
+    with pytest.raises(ValueError, match="observation.wrench"):
+        write_lerobot(tmp_path / "x", bad, FEATURES, fps=10, tasks=["t"])
+    with pytest.raises(FileNotFoundError, match="info.json"):
+        load_lerobot(tmp_path / "missing")
+
+
+def test_episode_plan_splits() -> None:
+    from zerotouch.datasets.generator import episode_specs
+
+    specs = episode_specs(4, 3, 3, seed=1)
+    assert [s.split for s in specs] == ["train"] * 4 + ["validation"] * 3 + ["test"] * 3
+    assert {s.object for s in specs if s.split == "train"} == {"box", "bottle"}
+    assert {s.condition for s in specs if s.split == "validation"} == {"held_out_grasp", "object_variation", "color_variation"}
+    assert [s.condition for s in specs if s.split == "test"] == ["unseen_object", "off_center", "load_shift"]
+    assert [s.object for s in specs if s.split == "test"] == ["can", "bottle", "bottle_filled"]
+    assert all(abs(s.offset) >= 0.055 for s in specs if s.condition == "off_center")
+    assert episode_specs(4, 3, 3, seed=1) == specs
+
+
+def test_generated_episode_is_physical() -> None:
+    from zerotouch.datasets.generator import GeneratorConfig, episode_specs, record_episode
+
+    spec = episode_specs(1, 0, 0, seed=3)[0]
+    cfg = GeneratorConfig(image_size=32, settle_frames=6, lift_hold_frames=2)
+    frames, meta = record_episode(spec, cfg)
+    fz = frames["observation.wrench"][:, 2]
+    n = len(fz)
+    assert frames["observation.images.wrist"].shape == (n, 32, 32, 3)
+    assert frames["observation.images.wrist"].std() > 0
+    # approach frames: no contact, flat pad
+    start = meta["closing_start"]
+    assert start > 0 and np.all(fz[:start] == 0) and not frames["observation.tactile.contact"][:start].any()
+    # the closure squeezes to the required force; contact frames press the pad in
+    assert fz.min() <= -meta["required_force"] + 1e-3
+    pressed = fz < -0.5
+    assert pressed.any()
+    assert np.all(frames["observation.tactile.deformation"][pressed, ..., 0].min(axis=(1, 2)) < 0)
+    assert np.all(frames["observation.tactile.contact"][pressed].max(axis=(1, 2)) > 0.1)
+    # gravity is a unit vector in the gripper frame; a top-down grasp sees it along +z
+    np.testing.assert_allclose(np.linalg.norm(frames["observation.gravity"], axis=1), 1.0, rtol=1e-5)
+    assert frames["observation.gravity"][0, 2] > 0.9
+    # the gripper closes monotonically and is held once the force is reached
+    g = frames["observation.state"]
+    assert np.all(np.diff(g) >= -1e-6)
+    assert meta["success"] in (True, False) and meta["split"] == "train"
