@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-__all__ = ["DEMO_VARIANTS", "DecoderEstimator", "run_pipeline_demo", "predict_dataset"]
+__all__ = ["DEMO_VARIANTS", "DecoderEstimator", "checkpoint_tensor", "run_pipeline_demo", "predict_dataset"]
 
 DEMO_VARIANTS = ("state_only", "pooled_rgb", "attention_film", "tactile_map", "full")
 """Ablation rows in the paper's order (first = baseline)."""
@@ -52,6 +52,36 @@ def _bar(total: int, desc: str, enabled: bool) -> Any:
     from tqdm.auto import tqdm
 
     return tqdm(total=total, desc=desc, disable=not enabled, leave=True)
+
+
+def checkpoint_tensor(path: str | Path, name: str) -> NDArray[np.float32]:
+    """Read one tensor of a safetensors checkpoint (e.g. ``norm.deform_scale``).
+
+    A minimal reader of the safetensors layout (8-byte little-endian header length,
+    JSON header, raw little-endian data) so the demo needs no extra package.
+
+    Args:
+        path: checkpoint file.
+        name: tensor name.
+
+    Returns:
+        The tensor as float32.
+    """
+    with open(path, "rb") as f:
+        n = int.from_bytes(f.read(8), "little")
+        header = json.loads(f.read(n))
+        if name not in header:
+            raise KeyError(f"name: expected a tensor of {path}, found no {name!r}")
+        meta = header[name]
+        start, end = meta["data_offsets"]
+        f.seek(8 + n + start)
+        raw = f.read(end - start)
+    dtype = {"F32": "<f4", "F16": "<f2", "BF16": None}[meta["dtype"]]
+    if dtype is None:
+        arr = (np.frombuffer(raw, "<u2").astype(np.uint32) << 16).view(np.float32)
+    else:
+        arr = np.frombuffer(raw, dtype).astype(np.float32)
+    return arr.reshape(meta["shape"])
 
 
 def predict_dataset(decoder: Any, visual: NDArray[Any], gripper: NDArray[Any], gravity: NDArray[Any], *, batch: int = 256) -> dict[str, NDArray[np.float32]]:
@@ -220,9 +250,13 @@ def run_pipeline_demo(
     paths = {v: Path(checkpoints[v]) if checkpoints and v in checkpoints else _bundled(v) for v in variants}
     preds: dict[str, dict[str, NDArray[np.float32]]] = {}
     bar = _bar(len(paths), "Rust decoder inference", progress)
+    deform_scale: dict[str, NDArray[np.float32]] = {}
     for v, path in paths.items():
         dec = zerotouch.ContactDecoder.load(str(path))
         preds[v] = predict_dataset(dec, visual, ds.gripper, ds.gravity)
+        deform_scale[v] = checkpoint_tensor(path, "norm.deform_scale")
+        if "deformation" in preds[v]:  # normalized units -> sensor units (mm)
+            preds[v]["deformation"] = preds[v]["deformation"] * deform_scale[v]
         bar.update(1)
     bar.close()
     t0 = lap("decoder_inference", t0)
@@ -247,8 +281,9 @@ def run_pipeline_demo(
         p = preds[v]
         kw: dict[str, Any] = {}
         if "deformation" in p and ds.deformation is not None:
-            rms = np.sqrt((ds.deformation[split_of == "train"].reshape(-1, 3) ** 2).mean(axis=0))
-            kw = {"deformation_pred": p["deformation"][m], "deformation_target": ds.deformation[m], "deformation_scale": np.maximum(rms, 1e-4)}
+            # "normalized" deformation MAE: per-channel error over the training-set
+            # scale of the checkpoint (norm.deform_scale)
+            kw = {"deformation_pred": p["deformation"][m], "deformation_target": ds.deformation[m], "deformation_scale": deform_scale[v]}
         return evaluate_split(
             ds.episode_index[m], wrench_pred=p["wrench"][m], wrench_target=ds.wrench[m],
             fstar_pred=p["fstar"][m], fstar_reference=ref[m], eligible=eligible[m], **kw,
