@@ -6,8 +6,6 @@ from collections.abc import Mapping
 __version__: str
 
 # --- control ---
-# --- decoder ---
-import os
 from typing import Any, final
 
 import numpy as np
@@ -118,8 +116,9 @@ def crossing_episodes(
     npt.NDArray[np.int64],
     npt.NDArray[np.float64],
 ]: ...
+
 # --- metrics ---
-from typing import Any
+from typing import Any, final
 
 
 def wrench_table(
@@ -139,6 +138,7 @@ def fstar_table(
 ) -> dict[str, Any]: ...
 def reduction_percent(baseline: float, value: float) -> float: ...
 
+@final
 class MetricsState:
     def __new__(
         cls, *, deformation_scale: Any = None, contact_threshold: float = 0.2
@@ -197,6 +197,15 @@ def precontact_mask(
     contact_threshold: float | None = None,
     contact: npt.ArrayLike | None = None,
 ) -> npt.NDArray[np.bool_]: ...
+
+# --- decoder ---
+import os
+from typing import Any, final
+
+import numpy as np
+import numpy.typing as npt
+
+@final
 class Prediction:
     """The outputs of ContactDecoder.predict (float32 arrays)."""
 
