@@ -13,8 +13,8 @@ pub mod control;
 pub mod episodes;
 pub mod error;
 pub mod labels;
-pub mod model;
 pub mod metrics;
+pub mod model;
 
 pub use error::{Error, Result};
 

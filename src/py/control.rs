@@ -138,7 +138,12 @@ impl PyTerminationController {
     fn events<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
         let list = PyList::empty(py);
         for e in self.inner.events() {
-            list.append((e.step_index, e.from.as_str(), e.to.as_str(), e.reason.as_str()))?;
+            list.append((
+                e.step_index,
+                e.from.as_str(),
+                e.to.as_str(),
+                e.reason.as_str(),
+            ))?;
         }
         Ok(list)
     }
@@ -290,7 +295,15 @@ fn replay_episodes<'py>(
         } else {
             None
         };
-        let r = replay(&z, &s, &g, &episodes, &starts, &config, commands.as_deref_mut())?;
+        let r = replay(
+            &z,
+            &s,
+            &g,
+            &episodes,
+            &starts,
+            &config,
+            commands.as_deref_mut(),
+        )?;
         Ok((r, commands))
     })?;
     let ids = episodes.ids().to_vec().into_pyarray(py);

@@ -11,9 +11,9 @@ use crate::error::Error;
 
 mod control;
 pub(crate) mod convert;
+mod decoder;
 mod labels;
 mod metrics;
-mod decoder;
 
 /// Map a crate [`Error`] to the Python exception classes defined in
 /// `zerotouch/errors.py` (all subclasses of `zerotouch.ZeroTouchError`).
