@@ -339,7 +339,7 @@ def run_pipeline_demo(
         "dataset": {"root": str(data_root), "frames": len(ds), "episodes": {s: int((ds.episodes["split"] == s).sum()) for s in ("train", "validation", "test")}},
         "checkpoints": {v: str(p) for v, p in paths.items()},
         "fstar_labels": {"eligible": int(np.sum(lab.eligible)), "episodes": len(lab.episode)},
-        "replay": {"stopped": int(np.sum(np.asarray(rep.stop_frame) >= 0)) if hasattr(rep, "stop_frame") else None},
+        "replay": _replay_rows(rep, cross, ds),
         "crossing": {k: (float(v) if isinstance(v, (int, float, np.floating, np.integer)) else v) for k, v in cross.summary.items()},
         "closed_loop": closed_rows,
         "tables": {"offline": offline.to_markdown(), "ablation": ablation.to_markdown()},
@@ -349,6 +349,29 @@ def run_pipeline_demo(
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=str))
     (out / "report.md").write_text(_report(metrics, closed_rows))
     return metrics
+
+
+def _replay_rows(rep: Any, cross: Any, ds: Any) -> list[dict[str, Any]]:
+    cond = dict(zip(ds.episodes["episode_index"], ds.episodes["condition"]))
+    rows = []
+    for i, e in enumerate(rep.episode.tolist()):
+        j = int(np.flatnonzero(cross.episode == e)[0])
+        rows.append({
+            "episode": int(e), "condition": str(cond[e]), "state": rep.state[i], "reason": rep.reason[i],
+            "stop_frame": int(rep.stop_frame[i]), "target": float(rep.target[i]), "fstar": float(cross.fstar[j]),
+            "predicted_frame": int(cross.predicted_frame[j]), "reference_frame": int(cross.reference_frame[j]),
+            "force_error": float(cross.force_error[j]),
+        })
+    return rows
+
+
+def _replay_table(rows: list[dict[str, Any]]) -> str:
+    lines = ["| Episode | Condition | Final state | F̂* [N] | F* [N] | Stop frame | Predicted / reference crossing | Force error [N] |",
+             "|---:|---|---|---:|---:|---:|---|---:|"]
+    for r in rows:
+        lines.append(f"| {r['episode']} | {r['condition']} | {r['state']} ({r['reason']}) | {r['target']:.2f} | {r['fstar']:.2f} | "
+                     f"{r['stop_frame']} | {r['predicted_frame']} / {r['reference_frame']} | {r['force_error']:.2f} |")
+    return "\n".join(lines) + "\n\n"
 
 
 def _closed_loop_table(rows: list[dict[str, Any]]) -> str:
@@ -382,7 +405,11 @@ def _report(m: dict[str, Any], closed_rows: list[dict[str, Any]]) -> str:
         "\n## Ablation (Fz MAE, N)\n",
         m["tables"]["ablation"],
         "\n## Controller replay and force crossing (test episodes)\n",
-        "\n".join(f"- {k}: {v:.3f}" if isinstance(v, float) else f"- {k}: {v}" for k, v in c.items()) + "\n",
+        "The termination controller replayed on the recorded test episodes (the decoder's F̂z and F̂*), "
+        "and the predicted versus sensor-reference force crossing (frames; force error = recorded Fz at "
+        "the predicted crossing minus F*).\n",
+        _replay_table(m["replay"]),
+        "\n".join(f"- {k}: {v:.3f}" if isinstance(v, float) else f"- {k}: {v}" for k, v in c.items() if not k.endswith("_ci")) + "\n",
         "\n## Closed loop in MuJoCo (lift 5 cm, hold)\n",
         _closed_loop_table(closed_rows),
         "\n## Figures\n",
