@@ -184,8 +184,8 @@ def _episode_median_latents(latent: NDArray[Any], episode_index: NDArray[np.int6
 def run_pipeline_demo(
     out_dir: str | Path,
     *,
-    episodes: tuple[int, int, int] = (12, 6, 6),
-    closed_loop_trials: int = 2,
+    episodes: tuple[int, int, int] = (16, 8, 9),
+    closed_loop_trials: int = 3,
     variants: Sequence[str] = DEMO_VARIANTS,
     checkpoints: dict[str, str | Path] | None = None,
     seed: int = 7,
