@@ -1,7 +1,12 @@
 # Type stubs for the compiled extension zerotouch._core (checked by mypy.stubtest).
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
+from typing import Any, final
+
+import numpy as np
+import numpy.typing as npt
 
 __version__: str
 
@@ -117,8 +122,37 @@ def crossing_episodes(
     npt.NDArray[np.float64],
 ]: ...
 
+# --- labels ---
+def extract_fstar(
+    fz: npt.ArrayLike,
+    gripper: npt.ArrayLike,
+    episode_index: npt.ArrayLike,
+    *,
+    success: npt.ArrayLike | Mapping[int, bool] | None = None,
+    contact: npt.ArrayLike | None = None,
+    contact_threshold: float | None = None,
+    stable_tol: float | None = None,
+    stable_frames: int | None = None,
+    settle_delay: int | None = None,
+    min_frames: int | None = None,
+) -> tuple[
+    npt.NDArray[np.int64],
+    npt.NDArray[np.float32],
+    npt.NDArray[np.bool_],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.int64],
+    list[str],
+]: ...
+def precontact_mask(
+    fz: npt.ArrayLike,
+    episode_index: npt.ArrayLike,
+    *,
+    contact_threshold: float | None = None,
+    contact: npt.ArrayLike | None = None,
+) -> npt.NDArray[np.bool_]: ...
 # --- metrics ---
-from typing import Any, final
 
 
 def wrench_table(
@@ -166,44 +200,7 @@ class MetricsState:
     def from_bytes(state: bytes) -> MetricsState: ...
     def __len__(self) -> int: ...
     def __reduce__(self) -> tuple[Any, tuple[bytes]]: ...
-
-# --- labels ---
-def extract_fstar(
-    fz: npt.ArrayLike,
-    gripper: npt.ArrayLike,
-    episode_index: npt.ArrayLike,
-    *,
-    success: npt.ArrayLike | Mapping[int, bool] | None = None,
-    contact: npt.ArrayLike | None = None,
-    contact_threshold: float | None = None,
-    stable_tol: float | None = None,
-    stable_frames: int | None = None,
-    settle_delay: int | None = None,
-    min_frames: int | None = None,
-) -> tuple[
-    npt.NDArray[np.int64],
-    npt.NDArray[np.float32],
-    npt.NDArray[np.bool_],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.int64],
-    list[str],
-]: ...
-def precontact_mask(
-    fz: npt.ArrayLike,
-    episode_index: npt.ArrayLike,
-    *,
-    contact_threshold: float | None = None,
-    contact: npt.ArrayLike | None = None,
-) -> npt.NDArray[np.bool_]: ...
-
 # --- decoder ---
-import os
-from typing import Any, final
-
-import numpy as np
-import numpy.typing as npt
 
 @final
 class Prediction:

@@ -3,8 +3,8 @@
 //! and multi-head attention.
 //!
 //! The element-wise kernels are written as simple loops that the compiler
-//! vectorises; on x86-64 they are compiled a second time with AVX2 + FMA enabled
-//! and chosen at run time.
+//! vectorises; on x86-64 they are also compiled with AVX-512 and with AVX2 + FMA
+//! enabled, and the best the CPU supports is chosen at run time.
 
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
@@ -19,7 +19,7 @@ pub fn erf(x: f32) -> f32 {
     p = x2.mul_add(p, -2.101_024e-6);
     p = x2.mul_add(p, -5.692_506_4e-5);
     p = x2.mul_add(p, -7.349_906_3e-4);
-    p = x2.mul_add(p, -2.954_599_8e-3);
+    p = x2.mul_add(p, -2.954_6e-3);
     p = x2.mul_add(p, -1.609_603_3e-2);
     let mut q = x2.mul_add(-1.456_607_2e-5, -2.133_740_6e-4);
     q = x2.mul_add(q, -1.682_827e-3);
@@ -73,9 +73,18 @@ macro_rules! dispatch {
             fn generic($($arg: $ty),*) $body
             #[cfg(target_arch = "x86_64")]
             {
+                #[target_feature(enable = "avx512f,avx2,fma")]
+                fn avx512($($arg: $ty),*) {
+                    generic($($arg),*)
+                }
                 #[target_feature(enable = "avx2,fma")]
                 fn avx2($($arg: $ty),*) {
                     generic($($arg),*)
+                }
+                if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("fma") {
+                    // SAFETY: the CPU supports the features `avx512` was compiled for.
+                    unsafe { avx512($($arg),*) };
+                    return;
                 }
                 if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
                     // SAFETY: the CPU supports the features `avx2` was compiled for.
@@ -97,20 +106,80 @@ dispatch! {
     }
 }
 
+const LANES: usize = 16;
+
+/// Sum with 16 independent accumulators (so the loop vectorises).
+#[inline(always)]
+fn sum(x: &[f32]) -> f32 {
+    let mut acc = [0.0f32; LANES];
+    let chunks = x.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (a, v) in acc.iter_mut().zip(c) {
+            *a += *v;
+        }
+    }
+    acc.iter().sum::<f32>() + tail.iter().sum::<f32>()
+}
+
+/// Maximum with 16 independent accumulators.
+#[inline(always)]
+fn max(x: &[f32]) -> f32 {
+    let mut acc = [f32::NEG_INFINITY; LANES];
+    let chunks = x.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (a, v) in acc.iter_mut().zip(c) {
+            *a = if *v > *a { *v } else { *a };
+        }
+    }
+    acc.iter()
+        .chain(tail)
+        .fold(f32::NEG_INFINITY, |m, &v| m.max(v))
+}
+
+/// Sum of squared deviations from `mean`, vectorised like [`sum`].
+#[inline(always)]
+fn sum_sq_dev(x: &[f32], mean: f32) -> f32 {
+    let mut acc = [0.0f32; LANES];
+    let chunks = x.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (a, v) in acc.iter_mut().zip(c) {
+            *a += (*v - mean) * (*v - mean);
+        }
+    }
+    acc.iter().sum::<f32>() + tail.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>()
+}
+
 dispatch! {
     /// Softmax of every `width`-long row of `rows`, in place, with max subtraction.
     pub fn softmax_rows(rows: &mut [f32], width: usize) {
         for row in rows.chunks_exact_mut(width) {
-            let max = row.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
-            let mut sum = 0.0;
+            let m = max(row);
             for v in row.iter_mut() {
-                *v = exp(*v - max);
-                sum += *v;
+                // Weights below e^-60 of the largest (< 1e-26, far below f32
+                // resolution of the sum) are flushed to zero, which keeps the
+                // following product clear of slow subnormal arithmetic.
+                let z = *v - m;
+                *v = if z < -60.0 { 0.0 } else { exp(z) };
             }
-            let inv = 1.0 / sum;
+            let inv = 1.0 / sum(row);
             for v in row.iter_mut() {
                 *v *= inv;
             }
+        }
+    }
+}
+
+dispatch! {
+    /// LayerNorm of one row in place: `(x - mean) / sqrt(var + eps) * w + b`.
+    pub fn layer_norm_row(row: &mut [f32], weight: &[f32], bias: &[f32], eps: f32) {
+        let d = row.len() as f32;
+        let mean = sum(row) / d;
+        let inv = 1.0 / (sum_sq_dev(row, mean) / d + eps).sqrt();
+        for ((v, &w), &b) in row.iter_mut().zip(weight).zip(bias) {
+            *v = (*v - mean) * inv * w + b;
         }
     }
 }
@@ -185,28 +254,16 @@ pub struct LayerNorm {
 impl LayerNorm {
     /// Normalise each `weight.len()`-wide row of `x` into `out`.
     pub fn forward(&self, x: &[f32], out: &mut [f32]) {
+        out[..x.len()].copy_from_slice(x);
         let d = self.weight.len();
-        for (row, dst) in x.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
-            let mean = row.iter().sum::<f32>() / d as f32;
-            let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
-            let inv = 1.0 / (var + self.eps).sqrt();
-            for (((o, &v), &w), &b) in dst.iter_mut().zip(row).zip(&self.weight).zip(&self.bias) {
-                *o = (v - mean) * inv * w + b;
-            }
+        for row in out[..x.len()].chunks_exact_mut(d) {
+            self.forward_inplace(row);
         }
     }
-}
 
-impl LayerNorm {
     /// Normalise one row in place.
     pub fn forward_inplace(&self, row: &mut [f32]) {
-        let d = row.len() as f32;
-        let mean = row.iter().sum::<f32>() / d;
-        let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d;
-        let inv = 1.0 / (var + self.eps).sqrt();
-        for ((v, &w), &b) in row.iter_mut().zip(&self.weight).zip(&self.bias) {
-            *v = (*v - mean) * inv * w + b;
-        }
+        layer_norm_row(row, &self.weight, &self.bias, self.eps);
     }
 }
 
@@ -313,14 +370,14 @@ mod tests {
     #[test]
     fn gelu_matches_hand_values() {
         // gelu(x) = x * Phi(x); Phi(1) = 0.841344746, Phi(-2) = 0.022750132.
-        assert!((gelu(1.0) - 0.841_344_75).abs() < 1e-6);
+        assert!((gelu(1.0) - 0.841_344_7).abs() < 1e-6);
         assert!((gelu(-2.0) - (-0.045_500_26)).abs() < 1e-6);
         assert_eq!(gelu(0.0), 0.0);
         assert!((gelu(10.0) - 10.0).abs() < 1e-5);
         assert!(gelu(-10.0).abs() < 1e-6);
         let mut v = vec![1.0, -2.0];
         gelu_inplace(&mut v);
-        assert!((v[0] - 0.841_344_75).abs() < 1e-6 && (v[1] + 0.045_500_26).abs() < 1e-6);
+        assert!((v[0] - 0.841_344_7).abs() < 1e-6 && (v[1] + 0.045_500_26).abs() < 1e-6);
     }
 
     #[test]
@@ -365,7 +422,7 @@ mod tests {
         let mut out = vec![0.0; 4];
         ln.forward(&[1.0, 2.0, 3.0, 6.0], &mut out);
         let s = 2.0f32; // sqrt(3.5 + 0.5)
-        let want = [-2.0 / s, 2.0 * -1.0 / s, 1.0, 3.0 / s];
+        let want = [-2.0 / s, -2.0 / s, 1.0, 3.0 / s];
         for (o, w) in out.iter().zip(want) {
             assert!((o - w).abs() < 1e-6, "{out:?}");
         }
