@@ -188,3 +188,32 @@ def test_bootstrap_intervals_come_from_metrics() -> None:
                           closing_start=[0])
     assert r.summary["both"] == 0 and math.isnan(r.summary["error_frames"])
     assert all(math.isnan(v) for v in r.summary["error_frames_ci"])
+
+
+
+
+def test_default_reference_and_start_come_from_labels() -> None:
+    # Two hand-made grasps: free closing, contact ramp, then a settled hold.
+    def grasp(onset: int, hold: float) -> tuple[list[float], list[float]]:
+        fz = [0.0] * onset + [hold * (k + 1) / 5 for k in range(5)] + [hold] * 15
+        g = [0.01 * k for k in range(onset + 5)] + [0.01 * (onset + 4)] * 15
+        return fz, g
+
+    fz_a, g_a = grasp(6, -2.5)
+    fz_b, g_b = grasp(9, -4.0)
+    fz = np.array(fz_a + fz_b, np.float32)
+    gripper = np.array(g_a + g_b, np.float32)
+    ep = np.array([0] * len(fz_a) + [1] * len(fz_b))
+    fz_hat = fz * 1.1
+    fstar_hat = np.where(ep == 0, -2.0, -3.0).astype(np.float32)
+    r = crossing_analysis(fz, fz_hat, fstar_hat, gripper, ep, sample_rate=10.0)
+    # F* = the settled force; the closing start is the first contact frame
+    # (first fz <= -0.2): frame 6 (-0.5) and frame 9 (-0.8).
+    np.testing.assert_allclose(r.fstar, [-2.5, -4.0])
+    assert r.closing_start.tolist() == [6, 9]
+    # F̂z = 1.1 fz reaches -2.0 at the 4th ramp frame (-2.2) and -3.0 at the 4th (-3.52);
+    # Fz reaches F* at the 5th ramp frame.
+    assert r.predicted_frame.tolist() == [9, 12]
+    assert r.reference_frame.tolist() == [10, 13]
+    assert r.summary["error_frames"] == -1.0
+    assert r.summary["error_seconds"] == pytest.approx(-0.1)

@@ -17,10 +17,9 @@ A Rust core with a numpy-in/numpy-out Python face for the ZeroTouch method:
 
 from __future__ import annotations
 
-from zerotouch import _core, labels, metrics, report, synthetic
-from zerotouch._core import ContactDecoder, Prediction
-from zerotouch import _core, control, metrics, report
-from zerotouch._core import TerminationController
+from zerotouch import _core, control, labels, metrics, report, synthetic
+from zerotouch._core import ContactDecoder, Prediction, TerminationController
+from zerotouch.data import default_checkpoint_path
 from zerotouch.errors import (
     CheckpointError,
     CheckpointNotFoundError,
@@ -31,6 +30,7 @@ from zerotouch.errors import (
 __version__: str = _core.__version__
 
 __all__ = [
+    "default_checkpoint_path",
     "__version__",
     "ZeroTouchError",
     "InvalidInputError",

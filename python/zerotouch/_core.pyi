@@ -28,11 +28,114 @@ def extract_fstar(
     npt.NDArray[np.float32],
     npt.NDArray[np.bool_],
     npt.NDArray[np.int64],
-# --- control ---
-from typing import Any, final
+    npt.NDArray[np.int64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.int64],
+    list[str],
+]: ...
+def precontact_mask(
+    fz: npt.ArrayLike,
+    episode_index: npt.ArrayLike,
+    *,
+    contact_threshold: float | None = None,
+    contact: npt.ArrayLike | None = None,
+) -> npt.NDArray[np.bool_]: ...
 
-import numpy as np
-import numpy.typing as npt
+
+# --- metrics ---
+
+
+def wrench_table(
+    pred: Any, target: Any, episode_index: Any, *, mask: Any = None
+) -> dict[str, Any]: ...
+def deformation_table(
+    pred: Any, target: Any, episode_index: Any, *, scale: Any = None, mask: Any = None
+) -> dict[str, Any]: ...
+def fstar_table(
+    pred_fstar: Any,
+    reference: Any,
+    episode_index: Any,
+    *,
+    eligible: Any = None,
+    fz: Any = None,
+    contact_threshold: float = 0.2,
+) -> dict[str, Any]: ...
+def reduction_percent(baseline: float, value: float) -> float: ...
+
+@final
+class MetricsState:
+    def __new__(
+        cls, *, deformation_scale: Any = None, contact_threshold: float = 0.2
+    ) -> MetricsState: ...
+    def update(
+        self,
+        episode_index: Any,
+        *,
+        wrench_pred: Any = None,
+        wrench_target: Any = None,
+        mask: Any = None,
+        deformation_pred: Any = None,
+        deformation_target: Any = None,
+        fstar_pred: Any = None,
+        fstar_reference: Any = None,
+        eligible: Any = None,
+        fz: Any = None,
+    ) -> None: ...
+    def merge(self, other: MetricsState) -> None: ...
+    def compute(self) -> dict[str, Any]: ...
+    def copy(self) -> MetricsState: ...
+    def config(self) -> tuple[list[float] | None, float]: ...
+    def to_bytes(self) -> bytes: ...
+    @staticmethod
+    def from_bytes(state: bytes) -> MetricsState: ...
+    def __len__(self) -> int: ...
+    def __reduce__(self) -> tuple[Any, tuple[bytes]]: ...
+
+
+# --- decoder ---
+
+
+@final
+class Prediction:
+    """The outputs of ContactDecoder.predict (float32 arrays)."""
+
+    @property
+    def deformation(self) -> npt.NDArray[np.float32] | None: ...
+    @property
+    def contact(self) -> npt.NDArray[np.float32] | None: ...
+    @property
+    def wrench(self) -> npt.NDArray[np.float32]: ...
+    @property
+    def fstar(self) -> npt.NDArray[np.float32]: ...
+    @property
+    def latent(self) -> npt.NDArray[np.float32]: ...
+    @property
+    def attention(self) -> npt.NDArray[np.float32] | None: ...
+
+@final
+class ContactDecoder:
+    """The FiLM-conditioned cross-attention ContactDecoder (Rust inference)."""
+
+    @staticmethod
+    def load(path: str | os.PathLike[str], *, num_threads: int | None = None) -> ContactDecoder: ...
+    @property
+    def config(self) -> dict[str, Any]: ...
+    @property
+    def variant(self) -> str: ...
+    @property
+    def num_threads(self) -> int: ...
+    def predict(
+        self,
+        visual: npt.ArrayLike,
+        gripper: npt.ArrayLike,
+        gravity: npt.ArrayLike,
+        *,
+        return_attention: bool = False,
+    ) -> Prediction: ...
+
+
+# --- control ---
+
 
 @final
 class TerminationController:
@@ -112,14 +215,6 @@ def replay_episodes(
     npt.NDArray[np.int64],
     npt.NDArray[np.int64],
     list[str],
-]: ...
-def precontact_mask(
-    fz: npt.ArrayLike,
-    episode_index: npt.ArrayLike,
-    *,
-    contact_threshold: float | None = None,
-    contact: npt.ArrayLike | None = None,
-) -> npt.NDArray[np.bool_]: ...
     list[str],
     npt.NDArray[np.float64],
     npt.NDArray[np.float64],
@@ -147,92 +242,3 @@ def crossing_episodes(
     npt.NDArray[np.int64],
     npt.NDArray[np.float64],
 ]: ...
-
-
-# --- metrics ---
-
-
-def wrench_table(
-    pred: Any, target: Any, episode_index: Any, *, mask: Any = None
-) -> dict[str, Any]: ...
-def deformation_table(
-    pred: Any, target: Any, episode_index: Any, *, scale: Any = None, mask: Any = None
-) -> dict[str, Any]: ...
-def fstar_table(
-    pred_fstar: Any,
-    reference: Any,
-    episode_index: Any,
-    *,
-    eligible: Any = None,
-    fz: Any = None,
-    contact_threshold: float = 0.2,
-) -> dict[str, Any]: ...
-def reduction_percent(baseline: float, value: float) -> float: ...
-
-@final
-class MetricsState:
-    def __new__(
-        cls, *, deformation_scale: Any = None, contact_threshold: float = 0.2
-    ) -> MetricsState: ...
-    def update(
-        self,
-        episode_index: Any,
-        *,
-        wrench_pred: Any = None,
-        wrench_target: Any = None,
-        mask: Any = None,
-        deformation_pred: Any = None,
-        deformation_target: Any = None,
-        fstar_pred: Any = None,
-        fstar_reference: Any = None,
-        eligible: Any = None,
-        fz: Any = None,
-    ) -> None: ...
-    def merge(self, other: MetricsState) -> None: ...
-    def compute(self) -> dict[str, Any]: ...
-    def copy(self) -> MetricsState: ...
-    def config(self) -> tuple[list[float] | None, float]: ...
-    def to_bytes(self) -> bytes: ...
-    @staticmethod
-    def from_bytes(state: bytes) -> MetricsState: ...
-    def __len__(self) -> int: ...
-    def __reduce__(self) -> tuple[Any, tuple[bytes]]: ...
-# --- decoder ---
-
-@final
-class Prediction:
-    """The outputs of ContactDecoder.predict (float32 arrays)."""
-
-    @property
-    def deformation(self) -> npt.NDArray[np.float32] | None: ...
-    @property
-    def contact(self) -> npt.NDArray[np.float32] | None: ...
-    @property
-    def wrench(self) -> npt.NDArray[np.float32]: ...
-    @property
-    def fstar(self) -> npt.NDArray[np.float32]: ...
-    @property
-    def latent(self) -> npt.NDArray[np.float32]: ...
-    @property
-    def attention(self) -> npt.NDArray[np.float32] | None: ...
-
-@final
-class ContactDecoder:
-    """The FiLM-conditioned cross-attention ContactDecoder (Rust inference)."""
-
-    @staticmethod
-    def load(path: str | os.PathLike[str], *, num_threads: int | None = None) -> ContactDecoder: ...
-    @property
-    def config(self) -> dict[str, Any]: ...
-    @property
-    def variant(self) -> str: ...
-    @property
-    def num_threads(self) -> int: ...
-    def predict(
-        self,
-        visual: npt.ArrayLike,
-        gripper: npt.ArrayLike,
-        gravity: npt.ArrayLike,
-        *,
-        return_attention: bool = False,
-    ) -> Prediction: ...
