@@ -211,7 +211,12 @@ def memory_child(name: str, ckpt: Path, onnx_path: Path, threads: int, batch: in
 
 # ----------------------------------------------------------------------------- peak
 def cpu_peak_gflops(threads: int) -> tuple[float, str]:
-    """Theoretical fp32 FMA peak from lscpu (AVX2 assumption), with its formula."""
+    """Theoretical fp32 FMA peak from lscpu, with its formula.
+
+    Lanes: 16 fp32 with AVX-512F, 8 with AVX2. The clock is lscpu's max MHz, or
+    derived from BogoMIPS on virtual machines (a rough estimate: the practical
+    GEMM peak measured in the same run is the more useful yardstick).
+    """
     ghz = None
     try:
         text = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
@@ -225,8 +230,11 @@ def cpu_peak_gflops(threads: int) -> tuple[float, str]:
         if m:
             ghz = float(m.group(1)) if "GHz" in m.group(0) else float(m.group(1)) / 2000
     ghz = ghz or 2.0
-    peak = threads * ghz * 2 * 8 * 2
-    return peak, f"{threads} cores x {ghz:.2f} GHz x 2 FMA units x 8 fp32 lanes (AVX2) x 2"
+    flags = re.search(r"Flags:(.*)", text)
+    avx512 = bool(flags and " avx512f" in flags.group(1))
+    lanes, isa = (16, "AVX-512") if avx512 else (8, "AVX2")
+    peak = threads * ghz * 2 * lanes * 2
+    return peak, f"{threads} cores x {ghz:.2f} GHz x 2 FMA units x {lanes} fp32 lanes ({isa}) x 2"
 
 
 def gemm_gflops(threads: int, size: int = 2048, repeats: int = 5) -> float:
