@@ -172,12 +172,12 @@ impl PyTerminationController {
         self.inner.window_len()
     }
     /// Number of old events dropped from the full event log.
-    /// Transitions, oldest first: (step_index, from_state, to_state, reason);
-    /// only the latest 256 are kept.
     #[getter]
     fn events_dropped(&self) -> u64 {
         self.inner.events_dropped()
     }
+    /// Transitions, oldest first: (step_index, from_state, to_state, reason);
+    /// only the latest 256 are kept.
     #[getter]
     fn events<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
         let list = PyList::empty(py);
