@@ -113,9 +113,7 @@ class ReferenceController:
             self.held = here
             self._go(i, "fault", "timeout")
             return here
-        if below:
-            return here
-        return self._clamp(here + self.sign * self.inc)
+        return self._clamp(g + self.sign * self.inc)
 
     def step(self, fz: float, fs: float, g: float) -> float:
         i = self.calls
@@ -264,16 +262,18 @@ def test_confirm_frames_needs_consecutive_frames() -> None:
     ctl = TerminationController(step=0.1, closed_position=1.0, confirm_frames=3)
     ctl.step(0.0, -1.0, 0.0)
     ctl.start_closing()
-    assert ctl.step(-1.0, NAN, 0.2) == 0.2  # 1/3: wait where it is
-    assert ctl.step(-1.5, NAN, 0.2) == 0.2  # 2/3
-    assert ctl.step(-0.9, NAN, 0.2) == pytest.approx(0.3)  # run broken: close
-    assert ctl.step(-1.0, NAN, 0.3) == 0.3
-    assert ctl.step(NAN, NAN, 0.3) == 0.3  # non-finite breaks the run too
-    assert ctl.step(-1.0, NAN, 0.3) == 0.3
-    assert ctl.step(-1.0, NAN, 0.3) == 0.3
+    # Until a stop is confirmed the rule has not said stop: keep closing.
+    assert ctl.step(-1.0, NAN, 0.2) == pytest.approx(0.3)  # 1/3
+    assert ctl.step(-1.5, NAN, 0.2) == pytest.approx(0.3)  # 2/3
+    assert ctl.step(-0.9, NAN, 0.2) == pytest.approx(0.3)  # run broken
+    assert ctl.step(-1.0, NAN, 0.3) == pytest.approx(0.4)  # 1/3
+    assert ctl.step(NAN, NAN, 0.3) == 0.3  # non-finite: no motion, breaks the run
+    assert ctl.step(-1.0, NAN, 0.3) == pytest.approx(0.4)  # 1/3
+    assert ctl.step(-1.0, NAN, 0.3) == pytest.approx(0.4)  # 2/3
     assert ctl.state == "closing"
-    assert ctl.step(-1.0, NAN, 0.3) == 0.3
+    assert ctl.step(-1.0, NAN, 0.35) == 0.35  # 3/3: hold the measured position
     assert ctl.state == "holding"
+    assert ctl.step(-1.0, NAN, 0.34) == 0.35
 
 
 def test_slip_resumes_closing_and_is_logged() -> None:
@@ -496,3 +496,16 @@ def test_step_accepts_ints_and_numpy_scalars() -> None:
     with pytest.raises(TypeError):
         ctl.step(None, 0.0, 0.0)  # type: ignore[arg-type]
     assert TerminationController.__doc__ and "closed_position" in TerminationController.__doc__
+
+
+def test_closing_steps_from_the_measured_position_even_outside_the_range() -> None:
+    # SPEC 5: one `step` from the *measured* position toward closed (then clamped),
+    # not from the measured position clamped first.
+    ctl = TerminationController(step=0.25, closed_position=1.0, open_position=0.0)
+    ctl.step(0.0, -2.0, 0.0)
+    ctl.start_closing()
+    assert ctl.step(0.0, 0.0, -0.1) == pytest.approx(0.15)
+    rev = TerminationController(step=0.25, closed_position=0.0, open_position=1.0)
+    rev.step(0.0, -2.0, 1.0)
+    rev.start_closing()
+    assert rev.step(0.0, 0.0, 1.1) == pytest.approx(0.85)

@@ -9,7 +9,7 @@ dyadic where a ``<=`` boundary is exercised, so float32 and float64 arithmetic
 agree and the comparisons are exact.
 
 Where SPEC leaves a choice open, the choice tested is named ``reading`` in the code
-(section 5: pause while a stop awaits confirmation, the moment of the
+(section 5: keep closing while a stop awaits confirmation, the moment of the
 closed-without-target fault, timeout counting; section 3: gripper differences in
 float32).
 """
@@ -339,7 +339,7 @@ def test_metrics_hand_cases():
 
 class RefController:
     """SPEC 5. Readings of what SPEC leaves open: while a stop awaits confirmation
-    the command is the measured position; `fault` "closed_without_target" when the
+    the gripper keeps closing (the rule has not said stop yet); `fault` "closed_without_target" when the
     measured position is at/past closed and the rule says continue; a timeout
     counts closing ticks (non-finite ones too) since start_closing or the last
     slip; a non-finite tick breaks a confirmation run."""
@@ -393,13 +393,12 @@ class RefController:
             self.count += 1
             if self.count >= self.confirm:
                 return self._enter("holding", "target_reached", g)
-            command = g
         else:
             self.count = 0
             if (g - self.closed) * self.dir >= 0:
                 return self._enter("fault", "closed_without_target", g)
-            command = g + self.dir * self.inc
-            command = min(command, self.closed) if self.dir > 0 else max(command, self.closed)
+        command = g + self.dir * self.inc
+        command = min(command, self.closed) if self.dir > 0 else max(command, self.closed)
         if timed_out:
             return self._enter("fault", "timeout", g)
         self.last = command

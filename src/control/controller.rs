@@ -521,12 +521,10 @@ impl TerminationController {
             self.transition(index, State::Fault, Reason::Timeout);
             return measured;
         }
-        if stop {
-            // Rule satisfied but not yet confirmed: wait where we are.
-            return measured;
-        }
+        // Keep closing (also while a stop awaits confirmation): one `step` from the
+        // measured position, clamped to the open-closed interval.
         self.config
-            .clamp_position(measured + self.config.direction() * self.config.step)
+            .clamp_position(gripper + self.config.direction() * self.config.step)
     }
 }
 
@@ -626,7 +624,7 @@ mod tests {
         .unwrap();
         c.step(0.0, -1.0, 0.0);
         c.start_closing();
-        assert_eq!(c.step(-1.5, 0.0, 0.3), 0.3); // pending confirmation: wait
+        assert!((c.step(-1.5, 0.0, 0.3) - 0.4).abs() < 1e-12); // 1/2: keep closing
         assert_eq!(c.state(), State::Closing);
         assert!((c.step(-0.5, 0.0, 0.3) - 0.4).abs() < 1e-12); // run broken
         c.step(-1.0, 0.0, 0.4);
