@@ -181,6 +181,13 @@ def _episode_median_latents(latent: NDArray[Any], episode_index: NDArray[np.int6
     return ids, np.asarray(rows, dtype=np.float64)
 
 
+def _fmt_number(value: object) -> str:
+    """Counts as integers, other floats with 3 decimals."""
+    if isinstance(value, float) and value.is_integer() and abs(value) < 1e15:
+        return str(int(value))
+    return f"{value:.3f}" if isinstance(value, float) else str(value)
+
+
 def run_pipeline_demo(
     out_dir: str | Path,
     *,
@@ -409,7 +416,7 @@ def _report(m: dict[str, Any], closed_rows: list[dict[str, Any]]) -> str:
         "and the predicted versus sensor-reference force crossing (frames; force error = recorded Fz at "
         "the predicted crossing minus F*).\n",
         _replay_table(m["replay"]),
-        "\n".join(f"- {k}: {v:.3f}" if isinstance(v, float) else f"- {k}: {v}" for k, v in c.items() if not k.endswith("_ci")) + "\n",
+        "\n".join(f"- {k}: {_fmt_number(v)}" for k, v in c.items() if not k.endswith("_ci")) + "\n",
         "\n## Closed loop in MuJoCo (lift 5 cm, hold)\n",
         _closed_loop_table(closed_rows),
         "\n## Figures\n",
