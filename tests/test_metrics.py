@@ -140,7 +140,7 @@ def test_wrench_mask_drops_and_counts_episodes() -> None:
 
 
 def test_wrench_per_episode_to_pandas() -> None:
-    pytest.importorskip("pandas")
+    import pandas  # noqa: F401  (a test dependency: the test must not be skipped)
     d = make_data(1)
     df = m.wrench_per_episode(d["wp"], d["wt"], d["ep"]).to_pandas()
     assert list(df.columns) == [*COMPONENTS, "frames"]

@@ -70,7 +70,7 @@ def test_offline_table_layout() -> None:
 
 
 def test_offline_table_with_intervals_and_pandas() -> None:
-    pytest.importorskip("pandas")
+    import pandas  # noqa: F401  (a test dependency: the test must not be skipped)
     results = {"Train": split(4, 10), "Val": split(5, 6)}
     table = report.offline_table(results, ci=True, n_resamples=300, seed=2)
     row = table.to_markdown().splitlines()[5]
@@ -129,7 +129,7 @@ def test_ablation_table_reproduces_the_paper() -> None:
 
 
 def test_ablation_table_from_results() -> None:
-    pytest.importorskip("pandas")
+    import pandas  # noqa: F401  (a test dependency: the test must not be skipped)
     base, model = split(7, 8), split(8, 8)
     table = report.ablation_table([("A_1 & co", base, base), ("B", model, model)], ci=True, seed=1)
     tex = table.to_latex()
