@@ -167,3 +167,97 @@ def test_generated_episode_is_physical() -> None:
     g = frames["observation.state"]
     assert np.all(np.diff(g) >= -1e-6)
     assert meta["success"] in (True, False) and meta["split"] == "train"
+
+
+def _split_data_file(root, at):
+    """Rewrite data/chunk-000/file-000.parquet as two files (the second in chunk-001)."""
+    path = root / "data/chunk-000/file-000.parquet"
+    table = pq.read_table(path)
+    path.unlink()
+    pq.write_table(table.slice(0, at), root / "data/chunk-000/file-000.parquet")
+    (root / "data/chunk-001").mkdir()
+    pq.write_table(table.slice(at), root / "data/chunk-001/file-000.parquet")
+
+
+def test_reader_reads_several_data_files(written) -> None:
+    root, eps = written
+    _split_data_file(root, 10)
+    ds = load_lerobot(root)
+    cat = lambda k: np.concatenate([e[k] for e in eps])  # noqa: E731
+    assert len(ds) == 13
+    np.testing.assert_array_equal(ds.wrench, cat("observation.wrench"))
+    np.testing.assert_array_equal(ds.episode_index, [0] * 4 + [1] * 6 + [2] * 3)
+    # images come from both files, in any order of request
+    np.testing.assert_array_equal(ds.images([12, 0, 10, 9]), cat("observation.images.wrist")[[12, 0, 10, 9]])
+    np.testing.assert_array_equal(ds.split("test").images(), eps[2]["observation.images.wrist"])
+
+
+def _edit_info(root, fn):
+    path = root / "meta/info.json"
+    info = json.loads(path.read_text())
+    out = fn(info)
+    path.write_text(out[1] if isinstance(out, tuple) else json.dumps(info))
+
+
+@pytest.mark.parametrize(
+    ("edit", "match"),
+    [
+        (lambda i: ("raw", "{not json"), r"info\.json.*JSON"),
+        (lambda i: ("raw", "[1, 2]"), r"info\.json.*JSON object"),
+        (lambda i: i.pop("features"), r"info\.json: key 'features'"),
+        (lambda i: i.__setitem__("features", [1, 2]), r"info\.json: key 'features'"),
+        (lambda i: i["features"].__setitem__("observation.wrench", 3), r"info\.json: key 'features\.observation\.wrench'"),
+        (lambda i: i["features"]["observation.wrench"].pop("shape"), r"info\.json: key 'features\.observation\.wrench'"),
+        (lambda i: i.pop("fps"), r"info\.json: key 'fps'"),
+        (lambda i: i.pop("codebase_version"), r"info\.json: key 'codebase_version'"),
+        (lambda i: i["features"].pop("observation.gravity"), r"info\.json: key 'features\.observation\.gravity'"),
+        (lambda i: [i["features"].pop("zerotouch.episode"), i.__setitem__("splits", {"train": "zero:2"})], r"info\.json: key 'splits\.train'"),
+    ],
+)
+def test_reader_malformed_info_is_a_clear_error(tmp_path, edit, match) -> None:
+    from zerotouch import InvalidInputError
+
+    eps = _episodes([2, 2])
+    feats = {k: v for k, v in FEATURES.items()}
+    root = write_lerobot(tmp_path / "d", eps, feats, fps=10, tasks=["t"] * 2)
+    _edit_info(root, edit)
+    with pytest.raises(InvalidInputError, match=match):
+        ds = load_lerobot(root)
+        ds.episodes.drop(columns=["split"])  # pragma: no cover
+        raise AssertionError("accepted")  # pragma: no cover
+
+
+def test_reader_missing_episodes_is_a_clear_error(written) -> None:
+    import shutil
+
+    from zerotouch import InvalidInputError
+
+    root, _ = written
+    shutil.rmtree(root / "meta/episodes")
+    with pytest.raises(InvalidInputError, match=r"meta/episodes"):
+        load_lerobot(root)
+
+
+def test_reader_missing_data_is_a_clear_error(written) -> None:
+    import shutil
+
+    from zerotouch import InvalidInputError
+
+    root, _ = written
+    shutil.rmtree(root / "data")
+    with pytest.raises(InvalidInputError, match=r"data"):
+        load_lerobot(root)
+
+
+@pytest.mark.parametrize(("key", "shape"), [("observation.wrench", [3]), ("observation.wrench", [2, 3]), ("observation.gravity", [2]), ("observation.gravity", [1, 3])])
+def test_reader_rejects_wrench_and_gravity_of_the_wrong_shape(tmp_path, key, shape) -> None:
+    from zerotouch import InvalidInputError
+
+    eps = _episodes([3])
+    n = int(np.prod(shape))
+    eps[0][key] = eps[0][key][:, :n].reshape(3, *shape)
+    feats = dict(FEATURES)
+    feats[key] = {"dtype": "float32", "shape": shape, "names": None}
+    root = write_lerobot(tmp_path / "d", eps, feats, fps=10, tasks=["t"])
+    with pytest.raises(InvalidInputError, match=rf"info\.json: key 'features\.{key}\.shape': expected \[{6 if 'wrench' in key else 3}\]"):
+        load_lerobot(root)

@@ -2,10 +2,12 @@
 
 from zerotouch.datasets.lerobot import (
     CODEBASE_VERSION,
+    EPISODE_META,
     GraspDataset,
     LeRobotWriter,
     load_lerobot,
+    tactile_names,
     write_lerobot,
 )
 
-__all__ = ["CODEBASE_VERSION", "GraspDataset", "LeRobotWriter", "load_lerobot", "write_lerobot"]
+__all__ = ["CODEBASE_VERSION", "EPISODE_META", "GraspDataset", "LeRobotWriter", "load_lerobot", "tactile_names", "write_lerobot"]
