@@ -164,7 +164,7 @@ def test_generated_episode_is_physical() -> None:
     np.testing.assert_allclose(np.linalg.norm(frames["observation.gravity"], axis=1), 1.0, rtol=1e-5)
     assert frames["observation.gravity"][0, 2] > 0.9
     # the gripper closes monotonically and is held once the force is reached
-    g = frames["observation.state"]
+    g = frames["observation.state"][:, 0]
     assert np.all(np.diff(g) >= -1e-6)
     assert meta["success"] in (True, False) and meta["split"] == "train"
 

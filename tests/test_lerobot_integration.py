@@ -41,9 +41,14 @@ def test_lerobot_reads_frames_and_features(generated) -> None:
         assert int(item["index"]) == i
         np.testing.assert_allclose(item["observation.wrench"].numpy(), ours.wrench[i])
         np.testing.assert_allclose(item["observation.gravity"].numpy(), ours.gravity[i])
-        np.testing.assert_allclose(float(item["observation.state"]), ours.gripper[i])
-        np.testing.assert_allclose(item["observation.tactile.deformation"].numpy(), ours.deformation[i])
-        np.testing.assert_allclose(item["observation.tactile.contact"].numpy(), ours.contact[i])
+        # vector state and action (never 0-d), flat tactile maps (row-major)
+        assert item["observation.state"].shape == (4,) and item["action"].shape == (4,)
+        np.testing.assert_allclose(item["observation.state"].numpy(), ours.state[i])
+        np.testing.assert_allclose(float(item["observation.state"][0]), ours.gripper[i])
+        np.testing.assert_allclose(item["observation.environment_state"].numpy(), ours.wrench[i])
+        np.testing.assert_allclose(float(item["action"][-1]), ours.action[i])
+        np.testing.assert_allclose(item["observation.tactile.deformation"].numpy(), ours.deformation[i].reshape(-1))
+        np.testing.assert_allclose(item["observation.tactile.contact"].numpy(), ours.contact[i].reshape(-1))
         img = item["observation.images.wrist"].numpy()  # (3, H, W) float in [0, 1]
         np.testing.assert_allclose(img, ours.images([i])[0].transpose(2, 0, 1) / 255.0, atol=1e-6)
         assert item["task"].startswith("grasp the ")

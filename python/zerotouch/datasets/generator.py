@@ -20,11 +20,12 @@ pinch axis), capped below the object's compression limit:
 depends on the (visible) object and grasp configuration, and on the (invisible) mass.
 
 Per frame the dataset stores the wrist-camera RGB image (headless ``mujoco.Renderer``,
-``MUJOCO_GL=egl`` or ``osmesa``), the measured closure (``observation.state``), the
-commanded closure (``action``), the gravity direction in the gripper frame, the
-left-pad wrench ``Fx..Mz`` in the sensor frame (compression negative) and the
-(18, 24, 3) deformation / (18, 24) contact maps of the elastic-pad model
-(:mod:`zerotouch.tactile`) computed from the contacts on that pad.
+``MUJOCO_GL=egl`` or ``osmesa``), the state vector ``[closure, gx, gy, gz]``
+(``observation.state``), the wrench again as ``observation.environment_state``, the action ``[TCP target x, y, z, commanded closure]``, the
+gravity direction in the gripper frame, the left-pad wrench ``Fx..Mz`` in the sensor
+frame (compression negative) and the (18, 24, 3) deformation / (18, 24) contact maps
+of the elastic-pad model (:mod:`zerotouch.tactile`) computed from the contacts on that
+pad, stored flat (see :func:`features`).
 
 Splits by episode, like the paper: ``train`` (seen objects ``box`` and ``bottle``,
 centred grasps with seeded pose and object variation), ``validation`` (held-out
@@ -49,19 +50,17 @@ from zerotouch.datasets.lerobot import (
     CONTACT,
     DEFORMATION,
     GRAVITY,
+    GRAVITY_NAMES,
     STATE,
     WRENCH,
     WRENCH_NAMES,
     WRIST,
     LeRobotWriter,
+    tactile_names,
 )
 from zerotouch.tactile import PadModel, pad_maps
 
-# MuJoCo picks its OpenGL platform when it is first imported: headless EGL unless the
-# user chose one (``osmesa`` for pure-software rendering).
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-__all__ = ["EpisodeSpec", "GeneratorConfig", "episode_specs", "generate_dataset", "record_episode", "features"]
+__all__ = ["ACTION_NAMES", "ENV_STATE", "GRIPPER_ACTION_INDEX", "STATE_NAMES", "EpisodeSpec", "GeneratorConfig", "episode_specs", "generate_dataset", "record_episode", "features"]
 
 SPLITS = ("train", "validation", "test")
 
@@ -135,23 +134,41 @@ class GeneratorConfig:
     pad: PadModel = PadModel(height=0.030, width=0.024)
 
 
-def features(image_size: int) -> dict[str, dict[str, Any]]:
-    """The LeRobot feature specs of a generated dataset.
+STATE_NAMES = ["gripper_closure", *GRAVITY_NAMES]
+ENV_STATE = "observation.environment_state"
+ACTION_NAMES = ["base_x", "base_y", "base_z", "gripper_closure_command"]
+GRIPPER_ACTION_INDEX = 3
+
+
+def features(image_size: int, grid: tuple[int, int] = (18, 24)) -> dict[str, dict[str, Any]]:
+    """The LeRobot feature specs of a generated dataset (docs/spec-extensions.md).
+
+    The policy-facing vectors: ``observation.state`` is ``[gripper_closure, gx, gy,
+    gz]`` (4,) and ``observation.environment_state`` is the wrench ``[Fx..Mz]`` (6,),
+    the two inputs that lerobot's ACT and diffusion policies read besides the
+    cameras, so the force reaches a policy; ``action`` is ``[base_x, base_y, base_z, gripper_closure_command]`` (4,),
+    the TCP target (m, world) and the gripper command. The wrench and the gravity are
+    also their own features, and the tactile maps are flat float vectors (row-major,
+    names from :func:`zerotouch.datasets.tactile_names`), which lerobot's tools
+    handle (they fail on (18, 24, 3) array features).
 
     Args:
         image_size: wrist image side, pixels.
+        grid: tactile grid (rows, cols).
 
     Returns:
         feature name -> ``{"dtype", "shape", "names"}``.
     """
+    gh, gw = grid
     return {
         WRIST: {"dtype": "image", "shape": [image_size, image_size, 3], "names": ["height", "width", "channels"]},
-        STATE: {"dtype": "float32", "shape": [1], "names": ["gripper_closure"]},
-        ACTION: {"dtype": "float32", "shape": [1], "names": ["gripper_closure_command"]},
-        GRAVITY: {"dtype": "float32", "shape": [3], "names": ["gx", "gy", "gz"]},
+        STATE: {"dtype": "float32", "shape": [len(STATE_NAMES)], "names": list(STATE_NAMES)},
+        ENV_STATE: {"dtype": "float32", "shape": [6], "names": list(WRENCH_NAMES)},
+        ACTION: {"dtype": "float32", "shape": [len(ACTION_NAMES)], "names": list(ACTION_NAMES)},
+        GRAVITY: {"dtype": "float32", "shape": [3], "names": list(GRAVITY_NAMES)},
         WRENCH: {"dtype": "float32", "shape": [6], "names": list(WRENCH_NAMES)},
-        DEFORMATION: {"dtype": "float32", "shape": [18, 24, 3], "names": ["rows", "cols", "dz_dx_dy"]},
-        CONTACT: {"dtype": "float32", "shape": [18, 24], "names": ["rows", "cols"]},
+        DEFORMATION: {"dtype": "float32", "shape": [gh * gw * 3], "names": tactile_names(gh, gw, ["dz", "dx", "dy"])},
+        CONTACT: {"dtype": "float32", "shape": [gh * gw], "names": tactile_names(gh, gw, None)},
     }
 
 
@@ -216,10 +233,21 @@ def required_force(obj: Any, spec: EpisodeSpec, config: GeneratorConfig) -> floa
     return float(min(force, config.limit_fraction * obj.compression_limit))
 
 
+def _ensure_gl() -> None:
+    """Pick a headless OpenGL backend right before mujoco renders (never at import)."""
+    try:
+        from zerotouch._rendering import ensure_gl_backend  # type: ignore[import-not-found]
+    except ImportError:
+        os.environ.setdefault("MUJOCO_GL", "egl")
+    else:
+        ensure_gl_backend()
+
+
 class _Recorder:
     """Renders the wrist camera and reads the pad of one environment."""
 
     def __init__(self, env: Any, config: GeneratorConfig) -> None:
+        _ensure_gl()
         import mujoco
 
         from zerotouch.sim.scene import WRIST_CAMERA
@@ -249,11 +277,13 @@ class _Recorder:
             normal.append(max(-float(c.force[2]), 0.0))
             tangential.append(c.force[:2])
         deformation, contact = pad_maps(np.reshape(pts, (-1, 2)), np.asarray(normal), np.reshape(tangential, (-1, 2)), self.config.pad)
+        gravity = np.asarray(env.gravity_local(), dtype=np.float32)
         return {
             WRIST: image,
-            STATE: np.float32(env.closure),
-            ACTION: np.float32(command),
-            GRAVITY: np.asarray(env.gravity_local(), dtype=np.float32),
+            STATE: np.concatenate([[env.closure], gravity]).astype(np.float32),
+            ENV_STATE: wrench.astype(np.float32),
+            ACTION: np.concatenate([env.base_target, [command]]).astype(np.float32),
+            GRAVITY: gravity,
             WRENCH: wrench.astype(np.float32),
             DEFORMATION: deformation,
             CONTACT: contact,
@@ -359,8 +389,8 @@ def generate_dataset(
 ) -> Path:
     """Generate simulated grasp episodes and write them as a LeRobotDataset v3.0.
 
-    Needs ``mujoco`` and a headless OpenGL (``MUJOCO_GL=egl`` -- the default set here
-    when unset -- or ``osmesa``).
+    Needs ``mujoco`` and a headless OpenGL (``MUJOCO_GL=egl`` or ``osmesa``; picked
+    right before the first render when unset).
 
     Args:
         root: output folder (must be empty or absent).
@@ -375,7 +405,7 @@ def generate_dataset(
     specs = episode_specs() if specs is None else list(specs)
     order = sorted(range(len(specs)), key=lambda i: SPLITS.index(specs[i].split) if specs[i].split in SPLITS else len(SPLITS))
     specs = [specs[i] for i in order]
-    writer = LeRobotWriter(root, features(config.image_size), fps=config.fps, robot_type="zerotouch_sim_parallel_gripper")
+    writer = LeRobotWriter(root, features(config.image_size, (config.pad.gh, config.pad.gw)), fps=config.fps, robot_type="zerotouch_sim_parallel_gripper")
     ranges: dict[str, list[int]] = {}
     for i, spec in enumerate(_progress(specs, len(specs), "simulating episodes", progress)):
         frames, meta = record_episode(spec, config)
