@@ -302,6 +302,7 @@ def record_episode(spec: EpisodeSpec, config: GeneratorConfig = GeneratorConfig(
         ``(frames, meta)``: feature name -> (T, ...) arrays, and the episode's
         metadata (split, condition, object, success, required force, ...).
     """
+    _ensure_gl()  # before the scene imports mujoco
     from zerotouch.sim.objects import get_object
     from zerotouch.sim.scene import GraspEnv
 
