@@ -124,14 +124,14 @@ def test_remove_feature_then_train_act_and_diffusion(lerobot_home, monkeypatch, 
     assert not out.has_images and out.contact is None
     assert _meta(out).equals(_meta(src))
     np.testing.assert_array_equal(out.deformation, src.deformation)
-    common = ["--dataset.repo_id=local/sim_nocam", f"--dataset.root={root}", "--steps=10", "--batch_size=4",
+    common = ["--dataset.repo_id=local/sim_nocam", f"--dataset.root={root}", "--steps=10", "--batch_size=2",
               "--num_workers=0", "--policy.device=cpu", "--policy.push_to_hub=false", "--wandb.enable=false",
               "--log_freq=5", "--save_freq=10", "--eval_freq=0", "--seed=0"]
     _run(monkeypatch, lerobot_train.train, "lerobot-train", "--policy.type=act", f"--output_dir={tmp_path / 'act'}",
          "--policy.dim_model=16", "--policy.n_heads=2", "--policy.dim_feedforward=32", "--policy.n_encoder_layers=1",
-         "--policy.n_decoder_layers=1", "--policy.latent_dim=4", "--policy.chunk_size=4", "--policy.n_action_steps=4", *common)
+         "--policy.n_decoder_layers=1", "--policy.latent_dim=4", "--policy.chunk_size=2", "--policy.n_action_steps=2", *common)
     _run(monkeypatch, lerobot_train.train, "lerobot-train", "--policy.type=diffusion", f"--output_dir={tmp_path / 'diffusion'}",
-         "--policy.n_obs_steps=2", "--policy.horizon=8", "--policy.n_action_steps=4", "--policy.down_dims=[16,32]",
+         "--policy.n_obs_steps=2", "--policy.horizon=4", "--policy.n_action_steps=2", "--policy.down_dims=[16,32]",
          "--policy.kernel_size=3", "--policy.n_groups=4", "--policy.diffusion_step_embed_dim=16",
          "--policy.num_train_timesteps=10", *common)
     for name in ("act", "diffusion"):
