@@ -7,6 +7,7 @@ import sys
 from collections.abc import Sequence
 
 import zerotouch
+from zerotouch.datasets.cli import add_subcommands as add_dataset_commands
 from zerotouch.sim.cli import add_subcommand as add_grasp_bench
 
 
@@ -32,6 +33,7 @@ def _build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--no-progress", action="store_true", help="hide progress bars")
     demo.set_defaults(func=_demo)
     add_grasp_bench(sub)
+    add_dataset_commands(sub)
     return parser
 
 
