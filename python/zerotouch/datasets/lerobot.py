@@ -470,6 +470,7 @@ class GraspDataset:
         info: the parsed ``meta/info.json``.
         state: (N, S) float32, the whole state vector.
         actions: (N, A) float32, the whole action vector, or None.
+        index: (N,) int64 global frame ``index`` (frames are in this order).
     """
 
     root: Path
@@ -491,6 +492,7 @@ class GraspDataset:
     actions: NDArray[np.float32] | None = None
     _files: tuple[Path, ...] = field(repr=False, default=())
     _file_of: NDArray[np.int64] = field(repr=False, default_factory=lambda: np.zeros(0, np.int64))
+    index: NDArray[np.int64] | None = None
 
     @property
     def fz(self) -> NDArray[np.float32]:
@@ -585,7 +587,7 @@ class GraspDataset:
             self.root, self.fps, self.episode_index[m], self.frame_index[m], self.timestamp[m], self.gripper[m],
             self.gravity[m], self.wrench[m], pick(self.deformation), pick(self.contact), pick(self.action),
             eps, self.info, self._rows[m], self._image_key, pick(self.state), pick(self.actions),
-            self._files, self._file_of[m],
+            self._files, self._file_of[m], pick(self.index),
         )
 
     def split(self, name: str) -> GraspDataset:
@@ -887,5 +889,6 @@ def load_lerobot(
         actions=actions,
         _files=tuple(data_files),
         _file_of=file_arr[order],
+        index=get("index").astype(np.int64),
     )
     return ds.split(split) if split is not None else ds
