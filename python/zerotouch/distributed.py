@@ -143,6 +143,7 @@ def evaluate_dataset_ray(
     if not ds.has_images or ds.info["features"][ds.image_key]["dtype"] != "image":
         raise InvalidInputError(f"root: expected an image camera stored in the parquet files, found {ds.image_key!r}")
     state_key = load_kwargs.get("state_key", "observation.state")
+    assert ds.state is not None
     keys = {
         "state": state_key, "state_dim": str(ds.state.shape[1]), "gripper_index": str(load_kwargs.get("gripper_index", 0)),
         "wrench": load_kwargs.get("wrench_key", "observation.wrench"), "gravity": load_kwargs.get("gravity_key", "observation.gravity"),

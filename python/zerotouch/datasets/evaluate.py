@@ -118,8 +118,8 @@ def evaluate_dataset(
     order = [s for s in SPLIT_COLUMNS if s in present] + [s for s in present if s not in SPLIT_COLUMNS]
     results: dict[str, Any] = {}
     for s in order:
-        part = ds.split(s)
-        results[SPLIT_COLUMNS.get(s, s)] = evaluate_split(part.episode_index, **split_inputs(part, decoder, path))
+        part = ds.split(str(s))
+        results[SPLIT_COLUMNS.get(str(s), str(s))] = evaluate_split(part.episode_index, **split_inputs(part, decoder, path))
     table = offline_table(results, ci=ci, n_resamples=n_resamples, seed=seed)
     md = None
     if out is not None:

@@ -617,13 +617,18 @@ def _decode_video(path: Path) -> tuple[NDArray[np.float64], NDArray[np.uint8]]:
         import av
     except ImportError as exc:  # pragma: no cover - exercised only without the extra
         raise ImportError("video cameras need pyav: pip install av (its wheel bundles FFmpeg)") from exc
-    times, frames = [], []
+    times: list[float] = []
+    frames: list[NDArray[np.uint8]] = []
     with av.open(str(path)) as container:
         stream = container.streams.video[0]
         for frame in container.decode(stream):
-            times.append(float(frame.pts * frame.time_base) if frame.pts is not None else float(frame.time))
-            frames.append(frame.to_ndarray(format="rgb24"))
-    result = (np.asarray(times, dtype=np.float64), np.stack(frames) if frames else np.zeros((0, 0, 0, 3), np.uint8))
+            if frame.pts is not None and frame.time_base is not None:
+                times.append(float(frame.pts * frame.time_base))
+            else:
+                times.append(float(frame.time or 0.0))
+            frames.append(np.asarray(frame.to_ndarray(format="rgb24"), dtype=np.uint8))
+    stacked: NDArray[np.uint8] = np.stack(frames) if frames else np.zeros((0, 0, 0, 3), np.uint8)
+    result = (np.asarray(times, dtype=np.float64), stacked)
     _VIDEO_CACHE.clear()  # keep one decoded file
     _VIDEO_CACHE[key] = result
     return result
