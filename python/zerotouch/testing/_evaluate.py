@@ -56,7 +56,7 @@ def select_split(dataset: Any, split: str | None) -> Any:
     if callable(split_mask) and dataclasses.is_dataclass(dataset):
         mask = np.asarray(split_mask(split), dtype=bool)
         if not mask.any():
-            names = sorted(set(np.asarray(dataset.split).tolist()))
+            names = sorted(set(np.asarray(getattr(dataset, "split", [])).tolist()))
             raise InvalidInputError(f"split: expected one of {names}, found {split!r}")
         return _select_frames(dataset, mask)
     by_name = getattr(dataset, "split", None)
