@@ -29,6 +29,17 @@ from zerotouch.testing import (
 COMPONENTS = ("Fx", "Fy", "Fz", "Mx", "My", "Mz")
 
 
+@pytest.fixture(autouse=True)
+def _private_checks():
+    """Keep this module's (partly failing on purpose) checks out of the run's summary table."""
+    from zerotouch.testing import _assertions
+
+    sink: list = []
+    _assertions._SINKS.append(sink)
+    yield sink
+    _assertions._SINKS.remove(sink)
+
+
 @pytest.fixture(scope="module")
 def data():
     return generate_episodes(40, seed=5, unsuccessful_fraction=0.1, splits={"train": 0.5, "val": 0.5})
@@ -279,6 +290,18 @@ def test_invalid_arguments_name_the_argument(data) -> None:
         assert_success_rate(3, above=0.5)
     with pytest.raises(InvalidInputError, match="successes"):
         assert_success_rate(np.array([0.5, 1.0]), above=0.5)
+
+
+def test_checks_are_recorded_for_the_summary(data, _private_checks) -> None:
+    from zerotouch.testing import recorded_checks
+
+    ev, _, _ = _mask_eval(data, "val", 1)
+    c = assert_metric(ev, "Fz", below=10.0)
+    with pytest.raises(MetricAssertionError):
+        assert_metric(ev, "Mz", below=0.0)
+    assert [x.metric for x in _private_checks] == ["Fz", "Mz"]
+    assert [x.passed for x in _private_checks] == [True, False]
+    assert recorded_checks()[-2] == c
 
 
 def test_import_zerotouch_does_not_import_testing_and_plugin_is_light() -> None:

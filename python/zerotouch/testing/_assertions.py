@@ -239,6 +239,15 @@ def episode_values(result: Any, name: str) -> tuple[np.ndarray, np.ndarray]:
     return col.episode.copy(), col.values.copy()
 
 
+def _field(obj: Any, key: str) -> Any:
+    """``obj[key]`` of a mapping, else ``obj.key``; None when absent."""
+    if obj is None:
+        return None
+    if isinstance(obj, Mapping):
+        return obj.get(key)
+    return getattr(obj, key, None)
+
+
 def _column(res: Any, name: str) -> _Column:
     # A Baseline (or anything else) that knows its own per-episode columns.
     own = getattr(res, "column", None)
@@ -247,14 +256,13 @@ def _column(res: Any, name: str) -> _Column:
         return _Column(np.asarray(episode, np.int64), np.asarray(values, np.float64), None, float(value), {})
     if name in WRENCH_COMPONENTS:
         table, column = getattr(res, "wrench", None), name
-        agg = None if getattr(res, "wrench_mae", None) is None else res.wrench_mae[name]
+        agg = _field(getattr(res, "wrench_mae", None), name)
     elif name == "deformation":
         table, column, agg = getattr(res, "deformation", None), "mae", getattr(res, "deformation_mae", None)
     else:
         table = getattr(res, "fstar", None)
         column = "abs_error" if name == "fstar_mae" else "signed_error"
-        fe = getattr(res, "fstar_errors", None)
-        agg = None if fe is None else fe["mae" if name == "fstar_mae" else "signed"]
+        agg = _field(getattr(res, "fstar_errors", None), "mae" if name == "fstar_mae" else "signed")
     if table is None:
         raise InvalidInputError(
             f"name: the result has no {name!r} metric (it was evaluated without "
