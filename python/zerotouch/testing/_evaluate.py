@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import weakref
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -14,6 +15,27 @@ from zerotouch.errors import InvalidInputError
 from zerotouch.testing._assertions import Evaluation
 
 __all__ = ["evaluate", "select_split"]
+
+# Visual tokens of the last few (dataset, split) pairs run through a decoder, so that
+# several decoders evaluated on one split encode its images once.
+_TOKENS: list[tuple[weakref.ref[Any], str | None, np.ndarray]] = []
+_TOKENS_KEPT = 2
+
+
+def _tokens(dataset: Any, split: str | None, data: Any) -> np.ndarray:
+    from zerotouch.training import encode_images
+
+    for ref, sp, tok in _TOKENS:
+        if ref() is dataset and sp == split and tok.shape[0] == len(data):
+            return tok
+    tok = encode_images(data)
+    try:
+        ref = weakref.ref(dataset)
+    except TypeError:
+        return tok
+    _TOKENS.insert(0, (ref, split, tok))
+    del _TOKENS[_TOKENS_KEPT:]
+    return tok
 
 
 def _select_frames(data: Any, mask: np.ndarray) -> Any:
@@ -77,11 +99,10 @@ def _get(pred: Any, key: str) -> Any:
     return getattr(pred, key, None)
 
 
-def _decoder_predictions(model: Any, data: Any) -> tuple[dict[str, np.ndarray], Any]:
+def _decoder_predictions(model: Any, data: Any, tokens: Any) -> tuple[dict[str, np.ndarray], Any]:
     """Run a ContactDecoder (or a checkpoint path / bundled variant name) over a GraspDataset."""
     import zerotouch
     from zerotouch.pipeline import checkpoint_tensor, predict_dataset
-    from zerotouch.training import encode_images
 
     scale = None
     if isinstance(model, str | os.PathLike):
@@ -96,8 +117,7 @@ def _decoder_predictions(model: Any, data: Any) -> tuple[dict[str, np.ndarray], 
     norm = getattr(model, "normalization", None)
     if scale is None and isinstance(norm, Mapping) and "deform_scale" in norm:
         scale = np.asarray(norm["deform_scale"], dtype=np.float32)
-    tokens = encode_images(data)
-    out = predict_dataset(model, tokens, data.gripper, data.gravity)
+    out = predict_dataset(model, tokens(), data.gripper, data.gravity)
     if "deformation" in out:
         if scale is None:
             del out["deformation"]  # normalized units and no scale to compare with the sensor maps
@@ -150,7 +170,7 @@ def evaluate(
     if callable(model) and not hasattr(model, "predict"):
         pred = model(data)
     else:
-        pred, ckpt_scale = _decoder_predictions(model, data)
+        pred, ckpt_scale = _decoder_predictions(model, data, lambda: _tokens(dataset, split, data))
         scale = ckpt_scale if scale is None else scale
     wrench, fstar, deformation = _get(pred, "wrench"), _get(pred, "fstar"), _get(pred, "deformation")
     if wrench is None and fstar is None:
