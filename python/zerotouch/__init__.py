@@ -13,6 +13,10 @@ A Rust core with a numpy-in/numpy-out Python face for the ZeroTouch method:
 - :mod:`zerotouch.synthetic` -- a seeded synthetic grasp-episode generator.
 - :mod:`zerotouch.nn` -- the PyTorch twin for training and export (needs the
   ``torch`` extra; never imported by ``import zerotouch``).
+- :mod:`zerotouch.datasets` -- LeRobot v3.0 datasets (writer, reader of any
+  dataset, ``zerotouch train`` / ``evaluate``); :mod:`zerotouch.lerobot` -- a lerobot
+  policy whose gripper ZeroTouch closes; :mod:`zerotouch.distributed` -- evaluation
+  and grasp trials on Ray (``ray`` extra). None is imported by ``import zerotouch``.
 """
 
 from __future__ import annotations
