@@ -8,6 +8,7 @@
 //! - [`metrics`]: the paper's episode-level offline metrics.
 //! - [`control`]: the grasp-termination controller.
 //! - [`model`]: the ContactDecoder forward pass and checkpoint loader.
+//! - [`vision`]: the DINOv2 ViT visual encoder and its image preprocessing.
 
 pub mod control;
 pub mod episodes;
@@ -15,6 +16,7 @@ pub mod error;
 pub mod labels;
 pub mod metrics;
 pub mod model;
+pub mod vision;
 
 pub use error::{Error, Result};
 

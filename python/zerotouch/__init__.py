@@ -13,12 +13,16 @@ A Rust core with a numpy-in/numpy-out Python face for the ZeroTouch method:
 - :mod:`zerotouch.synthetic` -- a seeded synthetic grasp-episode generator.
 - :mod:`zerotouch.nn` -- the PyTorch twin for training and export (needs the
   ``torch`` extra; never imported by ``import zerotouch``).
+- :class:`VisualEncoder` -- the DINOv2 ViT encoder in Rust (transformers or timm
+  weights, preprocessing included); :class:`ZeroTouch` goes from RGB images to
+  contact in one call; :mod:`zerotouch.vision` caches a dataset's tokens.
 """
 
 from __future__ import annotations
 
 from zerotouch import _core, control, labels, metrics, report, synthetic
 from zerotouch._core import ContactDecoder, Prediction, TerminationController
+from zerotouch._core import EncoderOutput, VisualEncoder, ZeroTouch
 from zerotouch.data import default_checkpoint_path
 from zerotouch.errors import (
     CheckpointError,
@@ -44,4 +48,7 @@ __all__ = [
     "report",
     "ContactDecoder",
     "Prediction",
+    "VisualEncoder",
+    "EncoderOutput",
+    "ZeroTouch",
 ]

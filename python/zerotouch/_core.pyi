@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping
-from typing import Any, final
+from typing import Any, Literal, final, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -127,6 +127,109 @@ class ContactDecoder:
     def predict(
         self,
         visual: npt.ArrayLike,
+        gripper: npt.ArrayLike,
+        gravity: npt.ArrayLike,
+        *,
+        return_attention: bool = False,
+    ) -> Prediction: ...
+
+
+# --- encoder ---
+
+
+@final
+class EncoderOutput:
+    """Patch tokens and CLS tokens (encode(..., return_cls=True))."""
+
+    @property
+    def tokens(self) -> npt.NDArray[np.float32]: ...
+    @property
+    def cls(self) -> npt.NDArray[np.float32]: ...
+
+@final
+class VisualEncoder:
+    """The DINOv2 ViT visual encoder (Rust inference, fp32)."""
+
+    @staticmethod
+    def load(
+        path: str | os.PathLike[str],
+        *,
+        num_threads: int | None = None,
+        precision: str = "fp32",
+        interpolation: str = "transformers",
+    ) -> VisualEncoder: ...
+    @property
+    def config(self) -> dict[str, Any]: ...
+    @property
+    def hidden_size(self) -> int: ...
+    @property
+    def patch_size(self) -> int: ...
+    @property
+    def layout(self) -> str: ...
+    @property
+    def interpolation(self) -> str: ...
+    @property
+    def num_threads(self) -> int: ...
+    @overload
+    def encode_pixels(
+        self, pixel_values: npt.ArrayLike, *, return_cls: Literal[False] = False
+    ) -> npt.NDArray[np.float32]: ...
+    @overload
+    def encode_pixels(self, pixel_values: npt.ArrayLike, *, return_cls: Literal[True]) -> EncoderOutput: ...
+    @overload
+    def encode(
+        self,
+        images: npt.ArrayLike,
+        *,
+        shortest_edge: int | None = ...,
+        crop_size: int | tuple[int, int] | None = ...,
+        return_cls: Literal[False] = False,
+    ) -> npt.NDArray[np.float32]: ...
+    @overload
+    def encode(
+        self,
+        images: npt.ArrayLike,
+        *,
+        shortest_edge: int | None = ...,
+        crop_size: int | tuple[int, int] | None = ...,
+        return_cls: Literal[True],
+    ) -> EncoderOutput: ...
+    def preprocess(
+        self,
+        images: npt.ArrayLike,
+        *,
+        shortest_edge: int | None = ...,
+        crop_size: int | tuple[int, int] | None = ...,
+    ) -> npt.NDArray[np.float32]: ...
+
+@final
+class ZeroTouch:
+    """The encoder and the decoder in one call: RGB images to contact."""
+
+    def __new__(
+        cls,
+        encoder: VisualEncoder,
+        decoder: ContactDecoder,
+        *,
+        shortest_edge: int | None = ...,
+        crop_size: int | tuple[int, int] | None = ...,
+    ) -> ZeroTouch: ...
+    @staticmethod
+    def load(
+        encoder_path: str | os.PathLike[str],
+        decoder_path: str | os.PathLike[str],
+        *,
+        num_threads: int | None = None,
+        shortest_edge: int | None = ...,
+        crop_size: int | tuple[int, int] | None = ...,
+    ) -> ZeroTouch: ...
+    @property
+    def encoder(self) -> VisualEncoder: ...
+    @property
+    def decoder(self) -> ContactDecoder: ...
+    def predict(
+        self,
+        images: npt.ArrayLike,
         gripper: npt.ArrayLike,
         gravity: npt.ArrayLike,
         *,

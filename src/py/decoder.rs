@@ -65,6 +65,13 @@ impl PyPrediction {
     }
 }
 
+impl PyContactDecoder {
+    /// The Rust decoder (for `ZeroTouch`).
+    pub(crate) fn inner(&self) -> &Decoder {
+        &self.inner
+    }
+}
+
 impl PyPrediction {
     fn new(py: Python<'_>, out: Outputs, unbatched: bool) -> PyPrediction {
         macro_rules! arr {
@@ -177,7 +184,7 @@ impl PyContactDecoder {
     ///     InvalidInputError: a shape does not match the config, a value is not
     ///         finite, or a gravity vector has norm < 1e-6 (names the argument).
     #[pyo3(signature = (visual, gripper, gravity, *, return_attention = false))]
-    fn predict(
+    pub(crate) fn predict(
         &self,
         py: Python<'_>,
         visual: &Bound<'_, PyAny>,

@@ -12,6 +12,7 @@ use crate::error::Error;
 mod control;
 pub(crate) mod convert;
 mod decoder;
+mod encoder;
 mod labels;
 mod metrics;
 
@@ -51,5 +52,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     control::register(m)?;
     metrics::register(m)?;
     decoder::register(m)?;
+    encoder::register(m)?;
     Ok(())
 }
