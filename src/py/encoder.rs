@@ -508,7 +508,6 @@ impl PyZeroTouch {
     #[new]
     #[pyo3(signature = (encoder, decoder, *, shortest_edge = DEFAULT_EDGE, crop_size = DEFAULT_CROP))]
     fn new(
-        py: Python<'_>,
         encoder: Py<PyVisualEncoder>,
         decoder: Py<PyContactDecoder>,
         shortest_edge: EdgeArg,
@@ -559,7 +558,7 @@ impl PyZeroTouch {
             .call_method("load", (decoder_path,), Some(&kwargs))?
             .cast_into::<PyContactDecoder>()?
             .unbind();
-        Self::new(py, Py::new(py, encoder)?, decoder, shortest_edge, crop_size)
+        Self::new(Py::new(py, encoder)?, decoder, shortest_edge, crop_size)
     }
 
     /// The VisualEncoder.

@@ -47,13 +47,19 @@ pub struct Encoded {
     pub cls: Option<Array2<f32>>,
 }
 
+/// Interpolated position embeddings by grid `(gh, gw)`.
+type PosCache = HashMap<(usize, usize), Arc<Vec<f32>>>;
+
+/// One sample's outputs: its index, patch tokens and optional CLS token.
+type SampleOut<'a> = (usize, &'a mut [f32], Option<&'a mut [f32]>);
+
 /// A loaded encoder: weights, a cache of interpolated position embeddings, a
 /// pool of workspaces and its own thread pool. Safe to share across threads.
 pub struct VisualEncoder {
     vit: Vit,
     layout: Layout,
     interpolation: PosInterpolation,
-    pos_cache: Mutex<HashMap<(usize, usize), Arc<Vec<f32>>>>,
+    pos_cache: Mutex<PosCache>,
     workspaces: Mutex<Vec<Workspace>>,
     pool: rayon::ThreadPool,
     num_threads: usize,
@@ -354,7 +360,7 @@ impl VisualEncoder {
             pos: &pos,
         };
         let threads = self.num_threads;
-        let mut outs: Vec<(usize, &mut [f32], Option<&mut [f32]>)> = {
+        let mut outs: Vec<SampleOut<'_>> = {
             let mut cls_chunks: Vec<Option<&mut [f32]>> = if return_cls {
                 cls.chunks_mut(d).map(Some).collect()
             } else {

@@ -62,7 +62,7 @@ impl<'data> Tensors<'data> {
             )
         })?;
         let names = tensors.names();
-        let has = |n: &str| names.iter().any(|m| *m == n);
+        let has = |n: &str| names.contains(&n);
         let layout = if has("embeddings.cls_token") {
             Layout::HuggingFace
         } else if has("cls_token") && has("patch_embed.proj.weight") {
