@@ -10,7 +10,6 @@ noise hits every runtime alike; medians per image are reported, with ratios. It
 also times ZeroTouch.predict (uint8 224x224 image -> Prediction) at batch 1 with
 the default decoder.
 
-    python benches/decoder.py is the decoder's twin;
     python benches/encoder.py [--threads 2] [--repeats 10] [--batches 1,8]
 
 Build the extension in release mode first (``maturin develop --release``).
