@@ -17,12 +17,16 @@ A Rust core with a numpy-in/numpy-out Python face for the ZeroTouch method:
   dataset, ``zerotouch train`` / ``evaluate``); :mod:`zerotouch.lerobot` -- a lerobot
   policy whose gripper ZeroTouch closes; :mod:`zerotouch.distributed` -- evaluation
   and grasp trials on Ray (``ray`` extra). None is imported by ``import zerotouch``.
+- :class:`VisualEncoder` -- the DINOv2 ViT encoder in Rust (transformers or timm
+  weights, preprocessing included); :class:`ZeroTouch` goes from RGB images to
+  contact in one call; :mod:`zerotouch.vision` caches a dataset's tokens.
 """
 
 from __future__ import annotations
 
 from zerotouch import _core, control, labels, metrics, report, synthetic
 from zerotouch._core import ContactDecoder, Prediction, TerminationController
+from zerotouch._core import EncoderOutput, VisualEncoder, ZeroTouch
 from zerotouch.data import default_checkpoint_path
 from zerotouch.errors import (
     CheckpointError,
@@ -48,4 +52,7 @@ __all__ = [
     "report",
     "ContactDecoder",
     "Prediction",
+    "VisualEncoder",
+    "EncoderOutput",
+    "ZeroTouch",
 ]
