@@ -338,6 +338,7 @@ def feed(acc, d, lo, hi, with_fz=True):
         fstar_pred=d["fp"][s],
         fstar_reference=d["ref"][s],
         fz=d["fz"][s] if with_fz else None,
+        frame_index=d["pos"][s] if "pos" in d else None,
     )
 
 
@@ -394,6 +395,7 @@ def test_merged_shards_equal_one_pass(seed: int, cuts: list[int]) -> None:
     d = make_data(seed, n_eps=5, max_len=25)
     n = len(d["ep"])
     d["mask"] = np.ones(n, bool)
+    d["pos"] = np.arange(n)  # frame positions (increasing in time within each episode)
     bounds = sorted({0, n, *(c % n for c in cuts)})
     shards = []
     for lo, hi in zip(bounds[:-1], bounds[1:], strict=False):

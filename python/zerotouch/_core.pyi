@@ -58,14 +58,14 @@ def fstar_table(
     *,
     eligible: Any = None,
     fz: Any = None,
-    contact_threshold: float = 0.2,
+    contact_threshold: float | None = None,
 ) -> dict[str, Any]: ...
 def reduction_percent(baseline: float, value: float) -> float: ...
 
 @final
 class MetricsState:
     def __new__(
-        cls, *, deformation_scale: Any = None, contact_threshold: float = 0.2
+        cls, *, deformation_scale: Any = None, contact_threshold: float | None = None
     ) -> MetricsState: ...
     def update(
         self,
@@ -80,6 +80,7 @@ class MetricsState:
         fstar_reference: Any = None,
         eligible: Any = None,
         fz: Any = None,
+        frame_index: Any = None,
     ) -> None: ...
     def merge(self, other: MetricsState) -> None: ...
     def compute(self) -> dict[str, Any]: ...

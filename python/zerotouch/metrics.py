@@ -18,8 +18,10 @@ grasp counts once whatever its length:
 
 The computation is in Rust, in float64, with exact (correctly rounded) per-episode
 sums, so results do not depend on frame order, chunking or sharding:
-:class:`MetricsAccumulator` fed chunk by chunk, or merged from shards, gives
-bit-identical numbers to one pass. :func:`bootstrap_ci` (episode-level percentile
+:class:`MetricsAccumulator` fed chunk by chunk, or merged from shards in any
+order, gives bit-identical numbers to one pass (for the pre-contact F*
+eligibility of shards that split an episode, pass ``frame_index``; without it a
+merge whose result would depend on the order is refused). :func:`bootstrap_ci` (episode-level percentile
 bootstrap) and :func:`wilson_interval` (success counts) give uncertainty.
 """
 
@@ -310,9 +312,11 @@ def reduction_percent(baseline: float, value: float) -> float:
         The reduction in percent (positive = better than the baseline).
 
     Raises:
-        InvalidInputError: ``baseline`` is zero or non-finite, or ``value`` is non-finite.
+        InvalidInputError: ``baseline`` is zero, subnormal (``|baseline| <
+            2.2250738585072014e-308``) or non-finite, ``value`` is non-finite or
+            not a number, or the result does not fit in a float64.
     """
-    return float(_core.reduction_percent(float(baseline), float(value)))
+    return float(_core.reduction_percent(baseline, value))
 
 
 def bootstrap_ci(
@@ -549,6 +553,7 @@ class MetricsAccumulator:
         fstar_reference: Any = None,
         eligible: Any = None,
         fz: Any = None,
+        frame_index: Any = None,
     ) -> None:
         """Fold in one chunk of frames. On error the state is unchanged.
 
@@ -563,6 +568,16 @@ class MetricsAccumulator:
             fz: optional (N,) measured normal force: eligible = frames before the
                 episode's contact onset (tracked across chunks). With neither,
                 every frame is eligible.
+            frame_index: optional (N,) int64 position of each frame within its
+                episode (e.g. the dataset's ``frame_index``; distinct per
+                episode, increasing in time). With it, frames may come in any
+                order and shards may hold any subset of an episode's frames
+                (strided, round-robin) and be merged in any order: the result
+                equals one pass bit for bit. Without it, an episode's frames
+                must arrive in time order, and merging shards that share an
+                episode whose F* eligibility would depend on the merge order is
+                an :class:`InvalidInputError`. Give it for all F* chunks of an
+                episode or for none.
         """
         self._state.update(
             episode_index,
@@ -575,13 +590,18 @@ class MetricsAccumulator:
             fstar_reference=fstar_reference,
             eligible=eligible,
             fz=fz,
+            frame_index=frame_index,
         )
 
     def merge(self, other: MetricsAccumulator) -> MetricsAccumulator:
         """Fold in another accumulator (a shard) with the same settings.
 
-        An episode present in both is combined with ``other``'s frames taken as
-        later in time.
+        The result does not depend on the merge order. An episode present in
+        both is combined exactly: sums and counts add (an overflowing count is
+        an error); its F* frames are combined by position when ``frame_index``
+        was given, and otherwise only when the order cannot matter (else
+        :class:`InvalidInputError` asks for ``frame_index``). ``acc.merge(acc)``
+        merges a snapshot of ``acc``; it is safe to call from several threads.
 
         Args:
             other: the accumulator to add (unchanged).

@@ -75,8 +75,9 @@ impl Config {
     }
 }
 
-/// The argument names used in error messages (they differ between the one-shot
-/// functions and the accumulator's keyword arguments).
+/// The argument names used in error messages. The core names its own
+/// arguments ([`Names::ONE_SHOT`], the Rust parameter names); a binding passes
+/// the spellings its callers use.
 #[derive(Debug, Clone, Copy)]
 pub struct Names {
     pub wrench_pred: &'static str,
@@ -88,15 +89,6 @@ pub struct Names {
 }
 
 impl Names {
-    /// Names of [`Accumulator::update`]'s inputs (keyword names in Python).
-    pub const ACCUMULATOR: Names = Names {
-        wrench_pred: "wrench_pred",
-        wrench_target: "wrench_target",
-        deformation_pred: "deformation_pred",
-        deformation_target: "deformation_target",
-        fstar_pred: "fstar_pred",
-        fstar_reference: "fstar_reference",
-    };
     /// Names of the one-shot functions' inputs (`pred`, `target`, `pred_fstar`, `reference`).
     pub const ONE_SHOT: Names = Names {
         wrench_pred: "pred",
@@ -126,6 +118,10 @@ pub struct Chunk<'a> {
     pub eligible: Option<&'a [bool]>,
     /// Measured normal force, (N,): eligible = frames strictly before contact onset.
     pub fz: Option<&'a [f32]>,
+    /// Position of each frame within its episode (any distinct integers in
+    /// time order), (N,). With positions, the F* eligibility does not depend on
+    /// how frames were split into chunks or shards nor on the merge order.
+    pub frame_index: Option<&'a [i64]>,
     /// Argument names for error messages.
     pub names: Names,
 }
@@ -141,9 +137,183 @@ impl<'a> Chunk<'a> {
             fstar: None,
             eligible: None,
             fz: None,
+            frame_index: None,
             names,
         }
     }
+}
+
+/// The F* frames of one episode.
+///
+/// Without frame positions the frames are known only in the order they were
+/// fed ([`FstarFrames::Sequential`]): "before contact" is decided as chunks
+/// arrive, and two such states of one episode combine only when the result
+/// cannot depend on which came first. With positions
+/// ([`FstarFrames::Positioned`]) the candidates carry their position and the
+/// earliest contact position is kept, so any split and merge order give the
+/// same eligible set.
+#[derive(Debug, Clone, PartialEq)]
+enum FstarFrames {
+    /// Eligible predictions in arrival order, and whether contact was seen.
+    Sequential { preds: Vec<f32>, contact_seen: bool },
+    /// Candidate `(position, prediction)` pairs, strictly increasing positions,
+    /// all before `first_contact` (the earliest contact position seen, if any).
+    Positioned {
+        preds: Vec<(i64, f32)>,
+        first_contact: Option<i64>,
+    },
+}
+
+impl FstarFrames {
+    fn len(&self) -> usize {
+        match self {
+            FstarFrames::Sequential { preds, .. } => preds.len(),
+            FstarFrames::Positioned { preds, .. } => preds.len(),
+        }
+    }
+
+    fn predictions(&self) -> Vec<f32> {
+        match self {
+            FstarFrames::Sequential { preds, .. } => preds.clone(),
+            FstarFrames::Positioned { preds, .. } => preds.iter().map(|p| p.1).collect(),
+        }
+    }
+
+    fn contact_seen(&self) -> bool {
+        match self {
+            FstarFrames::Sequential { contact_seen, .. } => *contact_seen,
+            FstarFrames::Positioned { first_contact, .. } => first_contact.is_some(),
+        }
+    }
+
+    /// Can `other` be folded in? `later`: `other`'s frames follow this state's
+    /// frames in time (an update); else the order is unknown (a merge).
+    fn check_combine(&self, other: &FstarFrames, later: bool, id: i64, name: &str) -> Result<()> {
+        match (self, other) {
+            (
+                FstarFrames::Sequential {
+                    preds: a,
+                    contact_seen: ca,
+                },
+                FstarFrames::Sequential {
+                    preds: b,
+                    contact_seen: cb,
+                },
+            ) => {
+                // In time order the result is defined; in unknown order only
+                // when no side's frames could come after the other's contact.
+                if !later && ((*ca && !b.is_empty()) || (*cb && !a.is_empty())) {
+                    return Err(Error::invalid(
+                        name,
+                        format!(
+                            "accumulators whose shared episodes can be combined in any order \
+                             (episode {id} has F* frames on both sides and contact on one; \
+                             pass frame_index to update so that shards merge in any order)"
+                        ),
+                        "F* frames without positions",
+                    ));
+                }
+                Ok(())
+            }
+            (
+                FstarFrames::Positioned { preds: a, .. },
+                FstarFrames::Positioned { preds: b, .. },
+            ) => match first_common(a, b) {
+                None => Ok(()),
+                Some(pos) => Err(Error::invalid(
+                    "frame_index",
+                    format!("distinct positions within an episode (episode {id})"),
+                    format!("position {pos} twice"),
+                )),
+            },
+            _ => Err(Error::invalid(
+                "frame_index",
+                format!("given for all F* frames of an episode or for none (episode {id})"),
+                "frames with and without positions",
+            )),
+        }
+    }
+
+    /// Fold in `other` (after [`FstarFrames::check_combine`] accepted it).
+    fn combine(&mut self, other: &FstarFrames) {
+        match (self, other) {
+            (
+                FstarFrames::Sequential {
+                    preds: a,
+                    contact_seen: ca,
+                },
+                FstarFrames::Sequential {
+                    preds: b,
+                    contact_seen: cb,
+                },
+            ) => {
+                if !*ca {
+                    a.extend_from_slice(b);
+                }
+                *ca |= *cb;
+            }
+            (
+                FstarFrames::Positioned {
+                    preds: a,
+                    first_contact: fa,
+                },
+                FstarFrames::Positioned {
+                    preds: b,
+                    first_contact: fb,
+                },
+            ) => {
+                let contact = match (*fa, *fb) {
+                    (Some(x), Some(y)) => Some(x.min(y)),
+                    (x, y) => x.or(y),
+                };
+                let mut merged = Vec::with_capacity(a.len() + b.len());
+                let (mut i, mut j) = (0, 0);
+                while i < a.len() || j < b.len() {
+                    if j == b.len() || (i < a.len() && a[i].0 < b[j].0) {
+                        merged.push(a[i]);
+                        i += 1;
+                    } else {
+                        merged.push(b[j]);
+                        j += 1;
+                    }
+                }
+                if let Some(c) = contact {
+                    merged.retain(|p| p.0 < c);
+                }
+                *a = merged;
+                *fa = contact;
+            }
+            _ => unreachable!("check_combine rejects mixed F* states"),
+        }
+    }
+}
+
+/// The first position present in both strictly increasing lists.
+fn first_common(a: &[(i64, f32)], b: &[(i64, f32)]) -> Option<i64> {
+    let (mut i, mut j) = (0, 0);
+    while i < a.len() && j < b.len() {
+        match a[i].0.cmp(&b[j].0) {
+            std::cmp::Ordering::Less => i += 1,
+            std::cmp::Ordering::Greater => j += 1,
+            std::cmp::Ordering::Equal => return Some(a[i].0),
+        }
+    }
+    None
+}
+
+/// The largest frame count a state holds (counts are reported as int64).
+pub const MAX_FRAMES: u64 = i64::MAX as u64;
+
+fn add_frames(a: u64, b: u64, id: i64, name: &str) -> Result<u64> {
+    a.checked_add(b)
+        .filter(|&n| n <= MAX_FRAMES)
+        .ok_or_else(|| {
+            Error::invalid(
+                name,
+                format!("at most {MAX_FRAMES} frames per episode (episode {id})"),
+                format!("{a} + {b} frames"),
+            )
+        })
 }
 
 /// Accumulated state of one episode: sums and counts, plus the eligible F*
@@ -156,29 +326,39 @@ struct EpisodeState {
     deformation_seen: bool,
     deformation: ExactSum,
     deformation_frames: u64,
-    fstar_seen: bool,
-    fstar_preds: Vec<f32>,
+    /// The F* frames; `None` when no F* input was given for the episode.
+    fstar: Option<FstarFrames>,
     reference: Option<f32>,
-    contact_seen: bool,
 }
 
 impl EpisodeState {
-    /// Fold in `later`, whose frames come after this state's frames in time.
-    fn append(&mut self, later: EpisodeState) {
-        self.wrench_seen |= later.wrench_seen;
-        for (a, b) in self.wrench.iter_mut().zip(&later.wrench) {
+    /// Can `other` be folded in (see [`FstarFrames::check_combine`])?
+    fn check_combine(&self, other: &EpisodeState, later: bool, id: i64, name: &str) -> Result<()> {
+        check_reference(id, self.reference, other.reference, name)?;
+        add_frames(self.wrench_frames, other.wrench_frames, id, name)?;
+        add_frames(self.deformation_frames, other.deformation_frames, id, name)?;
+        if let (Some(a), Some(b)) = (&self.fstar, &other.fstar) {
+            a.check_combine(b, later, id, name)?;
+        }
+        Ok(())
+    }
+
+    /// Fold in `other` (after [`EpisodeState::check_combine`] accepted it).
+    fn combine(&mut self, other: &EpisodeState) {
+        self.wrench_seen |= other.wrench_seen;
+        for (a, b) in self.wrench.iter_mut().zip(&other.wrench) {
             a.merge(b);
         }
-        self.wrench_frames += later.wrench_frames;
-        self.deformation_seen |= later.deformation_seen;
-        self.deformation.merge(&later.deformation);
-        self.deformation_frames += later.deformation_frames;
-        self.fstar_seen |= later.fstar_seen;
-        if !self.contact_seen {
-            self.fstar_preds.extend_from_slice(&later.fstar_preds);
+        self.wrench_frames += other.wrench_frames;
+        self.deformation_seen |= other.deformation_seen;
+        self.deformation.merge(&other.deformation);
+        self.deformation_frames += other.deformation_frames;
+        match (&mut self.fstar, &other.fstar) {
+            (Some(a), Some(b)) => a.combine(b),
+            (a @ None, b) => a.clone_from(b),
+            (Some(_), None) => {}
         }
-        self.contact_seen |= later.contact_seen;
-        self.reference = self.reference.or(later.reference);
+        self.reference = self.reference.or(other.reference);
     }
 }
 
@@ -231,24 +411,33 @@ impl Accumulator {
         self.episodes.is_empty()
     }
 
-    /// Add one chunk of frames. On error the state is unchanged.
+    /// Add one chunk of frames (for an episode already seen, the chunk's frames
+    /// follow the earlier ones in time unless `frame_index` gives positions).
+    /// On error the state is unchanged.
     pub fn update(&mut self, chunk: &Chunk<'_>) -> Result<()> {
         let partials = episode_partials(chunk, &self.config)?;
-        let fstar_name = chunk.names.fstar_reference;
+        let name = chunk.names.fstar_reference;
         for (id, p) in &partials {
             if let Some(old) = self.episodes.get(id) {
-                check_reference(*id, old.reference, p.reference, fstar_name)?;
+                old.check_combine(p, true, *id, name)?;
             }
         }
         for (id, p) in partials {
-            self.episodes.entry(id).or_default().append(p);
+            match self.episodes.entry(id) {
+                std::collections::btree_map::Entry::Vacant(e) => {
+                    e.insert(p);
+                }
+                std::collections::btree_map::Entry::Occupied(mut e) => e.get_mut().combine(&p),
+            }
         }
         Ok(())
     }
 
-    /// Fold in another accumulator (a shard). Episodes present in both are
-    /// combined with `other`'s frames taken as later in time. On error the state
-    /// is unchanged.
+    /// Fold in another accumulator (a shard). The result does not depend on the
+    /// order in which shards are merged: an episode present in both whose F*
+    /// eligibility would depend on it (F* frames without `frame_index` on both
+    /// sides and contact on one) is an error, as are duplicate frame positions
+    /// and frame counts beyond [`MAX_FRAMES`]. On error the state is unchanged.
     pub fn merge(&mut self, other: &Accumulator) -> Result<()> {
         if other.config != self.config {
             return Err(Error::invalid(
@@ -259,11 +448,16 @@ impl Accumulator {
         }
         for (id, p) in &other.episodes {
             if let Some(old) = self.episodes.get(id) {
-                check_reference(*id, old.reference, p.reference, "other")?;
+                old.check_combine(p, false, *id, "other")?;
             }
         }
         for (id, p) in &other.episodes {
-            self.episodes.entry(*id).or_default().append(p.clone());
+            match self.episodes.entry(*id) {
+                std::collections::btree_map::Entry::Vacant(e) => {
+                    e.insert(p.clone());
+                }
+                std::collections::btree_map::Entry::Occupied(mut e) => e.get_mut().combine(p),
+            }
         }
         Ok(())
     }
@@ -301,12 +495,12 @@ impl Accumulator {
                         .push(s.deformation.value() / s.deformation_frames as f64);
                 }
             }
-            if s.fstar_seen {
+            if let Some(f) = &s.fstar {
                 let t = report.fstar.get_or_insert_with(FstarTable::default);
                 t.episodes.push(id);
-                t.prediction.push(median(&s.fstar_preds));
+                t.prediction.push(median(&f.predictions()));
                 t.reference.push(s.reference.map_or(f64::NAN, f64::from));
-                t.eligible_frames.push(s.fstar_preds.len() as u64);
+                t.eligible_frames.push(f.len() as u64);
             }
         }
         report
@@ -495,18 +689,40 @@ pub fn fstar_errors(
 }
 
 /// The ablation's relative reduction `100 · (baseline − value) / baseline` (%).
+///
+/// `baseline` must be a finite normal number (`|baseline| >=` [`f64::MIN_POSITIVE`]:
+/// zero and subnormal baselines are errors, not infinities) and `value` finite;
+/// a result that does not fit in `f64` is an error naming `value`. The
+/// difference is formed at half scale when it would overflow, so any finite
+/// result is returned.
 pub fn reduction_percent(baseline: f64, value: f64) -> Result<f64> {
-    if !baseline.is_finite() || baseline == 0.0 {
+    if !baseline.is_normal() {
         return Err(Error::invalid(
             "baseline",
-            "a finite non-zero value",
+            format!(
+                "a finite non-zero value with |baseline| >= {:e} (not subnormal)",
+                f64::MIN_POSITIVE
+            ),
             baseline,
         ));
     }
     if !value.is_finite() {
         return Err(Error::invalid("value", "a finite value", value));
     }
-    Ok(100.0 * (baseline - value) / baseline)
+    let diff = baseline - value;
+    let r = if diff.is_finite() {
+        100.0 * diff / baseline
+    } else {
+        200.0 * ((baseline * 0.5 - value * 0.5) / baseline)
+    };
+    if !r.is_finite() {
+        return Err(Error::invalid(
+            "value",
+            format!("a value whose reduction against baseline {baseline:e} is finite"),
+            value,
+        ));
+    }
+    Ok(r)
 }
 
 /// Every value finite? A branch-free scan (vectorised); the slow, precise
@@ -618,11 +834,14 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
             }
             (None, None) => {}
         }
-    } else if chunk.eligible.is_some() || chunk.fz.is_some() {
+        if let Some(pos) = chunk.frame_index {
+            check_len("frame_index", pos.len(), n)?;
+        }
+    } else if chunk.eligible.is_some() || chunk.fz.is_some() || chunk.frame_index.is_some() {
         return Err(Error::invalid(
             "eligible",
-            "F* predictions and reference alongside eligible/fz",
-            "eligible or fz without them",
+            "F* predictions and reference alongside eligible/fz/frame_index",
+            "eligible, fz or frame_index without them",
         ));
     }
 
@@ -665,24 +884,53 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
             exact_total(&fast, &mut s.deformation, terms);
         }
         if let Some((p, r)) = chunk.fstar {
-            s.fstar_seen = true;
+            let contact = |i: usize| chunk.fz.is_some_and(|fz| fz[i] <= threshold);
+            let candidate = |i: usize| chunk.eligible.is_none_or(|el| el[i]) && !contact(i);
             for &i in frames {
                 if r[i].is_finite() {
                     check_reference(id, s.reference, Some(r[i]), names.fstar_reference)?;
                     s.reference = Some(r[i]);
                 }
-                let ok = match (chunk.eligible, chunk.fz) {
-                    (Some(el), _) => el[i],
-                    (None, Some(fz)) => {
-                        s.contact_seen |= fz[i] <= threshold;
-                        !s.contact_seen
-                    }
-                    (None, None) => true,
-                };
-                if ok {
-                    s.fstar_preds.push(p[i]);
-                }
             }
+            s.fstar = Some(match chunk.frame_index {
+                None => {
+                    // Frames in time order: eligible until the first contact.
+                    let first = frames.iter().position(|&i| contact(i));
+                    let before = &frames[..first.unwrap_or(frames.len())];
+                    FstarFrames::Sequential {
+                        preds: before
+                            .iter()
+                            .filter(|&&i| candidate(i))
+                            .map(|&i| p[i])
+                            .collect(),
+                        contact_seen: first.is_some(),
+                    }
+                }
+                Some(pos) => {
+                    let first_contact = frames
+                        .iter()
+                        .filter(|&&i| contact(i))
+                        .map(|&i| pos[i])
+                        .min();
+                    let mut preds: Vec<(i64, f32)> = frames
+                        .iter()
+                        .filter(|&&i| candidate(i) && first_contact.is_none_or(|c| pos[i] < c))
+                        .map(|&i| (pos[i], p[i]))
+                        .collect();
+                    preds.sort_unstable_by_key(|x| x.0);
+                    if let Some(w) = preds.windows(2).find(|w| w[0].0 == w[1].0) {
+                        return Err(Error::invalid(
+                            "frame_index",
+                            format!("distinct positions within an episode (episode {id})"),
+                            format!("position {} twice", w[0].0),
+                        ));
+                    }
+                    FstarFrames::Positioned {
+                        preds,
+                        first_contact,
+                    }
+                }
+            });
         }
         Ok((id, s))
     };

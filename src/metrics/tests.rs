@@ -116,6 +116,11 @@ fn reduction_percent_matches_paper() {
     let d = reduction_percent(2.017, 0.531).unwrap();
     assert!((d - 73.67).abs() < 0.01);
     assert!(reduction_percent(0.0, 1.0).is_err());
+    // Subnormal baselines and results beyond f64 are errors, never infinities.
+    assert!(reduction_percent(1e-320, 1.0).is_err());
+    assert!(reduction_percent(1e-300, 1e300).is_err());
+    // A difference that overflows f64 still gives its finite result.
+    assert_eq!(reduction_percent(f64::MAX, -f64::MAX).unwrap(), 200.0);
 }
 
 #[test]
@@ -154,31 +159,170 @@ fn random_chunk_data(n: usize, seed: u64) -> Data {
 
 proptest! {
     #[test]
-    fn chunks_and_shards_equal_one_pass(n in 1usize..80, seed in 0u64..1000, cut in 0usize..80) {
+    fn chunks_and_shards_equal_one_pass(
+        n in 1usize..80,
+        seed in 0u64..1000,
+        shard_of in proptest::collection::vec(0usize..4, 80),
+        order in Just([0usize, 1, 2, 3]).prop_shuffle(),
+        positioned in any::<bool>(),
+    ) {
         let (ids, p, t, fp, fz) = random_chunk_data(n, seed);
         let reference: Vec<f32> = ids.iter().map(|&i| if i % 2 == 0 { -(i as f32) } else { f32::NAN }).collect();
+        let pos: Vec<i64> = (0..n as i64).collect();
         let config = Config { deformation_scale: None, contact_threshold: 0.2 };
-        let chunk = |a: usize, b: usize| {
-            let mut c = Chunk::new(&ids[a..b], Names::ACCUMULATOR);
-            c.wrench = Some((p.slice(ndarray::s![a..b, ..]), t.slice(ndarray::s![a..b, ..])));
-            c.fstar = Some((&fp[a..b], &reference[a..b]));
-            c.fz = Some(&fz[a..b]);
-            c
-        };
         let mut one = Accumulator::new(config).unwrap();
-        one.update(&chunk(0, n)).unwrap();
-        let cut = cut.min(n);
-        let mut first = Accumulator::new(config).unwrap();
-        let mut second = Accumulator::new(config).unwrap();
-        if cut > 0 { first.update(&chunk(0, cut)).unwrap(); }
-        if cut < n { second.update(&chunk(cut, n)).unwrap(); }
-        let mut merged = first.clone();
-        merged.merge(&second).unwrap();
+        let mut all = Chunk::new(&ids, Names::ONE_SHOT);
+        all.wrench = Some((p.view(), t.view()));
+        all.fstar = Some((&fp, &reference));
+        all.fz = Some(&fz);
+        one.update(&all).unwrap();
+        // Any partition of the frames into 4 shards, merged in any order (with
+        // positions), or contiguous shards in time order (without).
+        let shard_of: Vec<usize> = if positioned {
+            shard_of[..n].to_vec()
+        } else {
+            let mut s = shard_of[..n].to_vec();
+            s.sort();
+            s
+        };
+        let order = if positioned { order } else { [0, 1, 2, 3] };
+        let mut shards = Vec::new();
+        for k in 0..4 {
+            let rows: Vec<usize> = (0..n).filter(|&i| shard_of[i] == k).collect();
+            let mut acc = Accumulator::new(config).unwrap();
+            if !rows.is_empty() {
+                let sid: Vec<i64> = rows.iter().map(|&i| ids[i]).collect();
+                let sp = p.select(Axis(0), &rows);
+                let st = t.select(Axis(0), &rows);
+                let sfp: Vec<f32> = rows.iter().map(|&i| fp[i]).collect();
+                let sref: Vec<f32> = rows.iter().map(|&i| reference[i]).collect();
+                let sfz: Vec<f32> = rows.iter().map(|&i| fz[i]).collect();
+                let spos: Vec<i64> = rows.iter().map(|&i| pos[i]).collect();
+                let mut c = Chunk::new(&sid, Names::ONE_SHOT);
+                c.wrench = Some((sp.view(), st.view()));
+                c.fstar = Some((&sfp, &sref));
+                c.fz = Some(&sfz);
+                c.frame_index = positioned.then_some(&spos[..]);
+                acc.update(&c).unwrap();
+            }
+            shards.push(acc);
+        }
+        let mut merged = Accumulator::new(config).unwrap();
+        for k in order {
+            let back = Accumulator::from_bytes(&shards[k].to_bytes()).unwrap();
+            let r = merged.merge(&back);
+            if positioned {
+                r.unwrap();
+            } else if r.is_err() {
+                // Undecidable without positions: refused, never silently wrong.
+                return Ok(());
+            }
+        }
         // Debug text is exact (shortest round-trip floats) and treats NaN as equal.
         prop_assert_eq!(format!("{:?}", one.compute()), format!("{:?}", merged.compute()));
-        let round = Accumulator::from_bytes(&merged.to_bytes()).unwrap();
-        prop_assert_eq!(format!("{:?}", round.compute()), format!("{:?}", one.compute()));
     }
+}
+
+const NO_REFERENCE: [f32; 8] = [f32::NAN; 8];
+
+fn fstar_chunk<'a>(
+    ids: &'a [i64],
+    fp: &'a [f32],
+    fz: &'a [f32],
+    pos: Option<&'a [i64]>,
+) -> Chunk<'a> {
+    let mut c = Chunk::new(ids, Names::ONE_SHOT);
+    c.fstar = Some((fp, &NO_REFERENCE[..fp.len()]));
+    c.fz = Some(fz);
+    c.frame_index = pos;
+    c
+}
+
+#[test]
+fn reverse_merge_without_positions_is_refused_and_with_positions_exact() {
+    // Episode 0: frames 0, 1 before contact, contact at 2, frame 3 after.
+    let fp = [-1.0, -2.0, -3.0, -4.0];
+    let fz = [0.0, 0.0, -1.0, 0.0];
+    let ids = [0i64; 4];
+    let config = Config::default();
+    let shard = |a: usize, b: usize, pos: Option<&[i64]>| {
+        let mut acc = Accumulator::new(config).unwrap();
+        let pos = pos.map(|p| &p[a..b]);
+        acc.update(&fstar_chunk(&ids[a..b], &fp[a..b], &fz[a..b], pos))
+            .unwrap();
+        acc
+    };
+    let (first, second) = (shard(0, 3, None), shard(3, 4, None));
+    let mut rev = second.clone();
+    let err = rev.merge(&first).unwrap_err();
+    assert!(err.to_string().contains("frame_index"), "{err}");
+    assert_eq!(rev, second, "a refused merge leaves the state unchanged");
+    let pos = [0i64, 1, 2, 3];
+    let (first, second) = (shard(0, 3, Some(&pos)), shard(3, 4, Some(&pos)));
+    let mut rev = second.clone();
+    rev.merge(&first).unwrap();
+    let t = rev.compute().fstar.unwrap();
+    assert_eq!(t.prediction, vec![-1.5]);
+    assert_eq!(t.eligible_frames, vec![2]);
+    // Merging a state into itself repeats its positions: an error, not a wrong median.
+    let mut twice = first.clone();
+    assert!(twice.merge(&first).is_err());
+    // Mixing frames with and without positions in one episode is an error.
+    let mut mixed = shard(0, 3, None);
+    assert!(mixed.merge(&shard(3, 4, Some(&pos))).is_err());
+}
+
+#[test]
+fn merged_frame_counts_are_checked_not_wrapped() {
+    let p = Array2::<f32>::zeros((1, 6));
+    let mut c = Chunk::new(&[0], Names::ONE_SHOT);
+    c.wrench = Some((p.view(), p.view()));
+    let mut acc = Accumulator::new(Config::default()).unwrap();
+    acc.update(&c).unwrap();
+    acc.episodes.get_mut(&0).unwrap().wrench_frames = MAX_FRAMES;
+    let before = acc.clone();
+    let one = {
+        let mut a = Accumulator::new(Config::default()).unwrap();
+        a.update(&c).unwrap();
+        a
+    };
+    assert!(acc.merge(&one).is_err());
+    assert_eq!(acc, before);
+}
+
+#[test]
+fn invalid_state_bytes_are_rejected() {
+    let p = Array2::<f32>::ones((2, 6));
+    let z = Array2::<f32>::zeros((2, 6));
+    let mut c = Chunk::new(&[4, 4], Names::ONE_SHOT);
+    c.wrench = Some((p.view(), z.view()));
+    let mut acc = Accumulator::new(Config::default()).unwrap();
+    acc.update(&c).unwrap();
+    let good = acc.to_bytes();
+    assert_eq!(Accumulator::from_bytes(&good).unwrap(), acc);
+    // Layout: magic 4, version 4, scale flag 1, threshold 4, count 8, id 8, flags 1,
+    // reference 4, wrench frames 8, then 6 sums (u32 count + f64 partials).
+    let flags_at = 4 + 4 + 1 + 4 + 8 + 8;
+    let frames_at = flags_at + 1 + 4;
+    let first_partial = frames_at + 8 + 4;
+    let mut bad = good.clone();
+    bad[flags_at] |= 0x80;
+    assert!(Accumulator::from_bytes(&bad).is_err(), "undefined flag bit");
+    let mut bad = good.clone();
+    bad[frames_at..frames_at + 8].copy_from_slice(&(1u64 << 63).to_le_bytes());
+    assert!(
+        Accumulator::from_bytes(&bad).is_err(),
+        "frame count beyond int64"
+    );
+    let mut bad = good.clone();
+    bad[first_partial..first_partial + 8].copy_from_slice(&(-2.0f64).to_le_bytes());
+    assert!(Accumulator::from_bytes(&bad).is_err(), "negative error sum");
+    let mut bad = good.clone();
+    bad[frames_at..frames_at + 8].copy_from_slice(&0u64.to_le_bytes());
+    assert!(
+        Accumulator::from_bytes(&bad).is_err(),
+        "a sum without frames"
+    );
 }
 
 #[test]

@@ -1,40 +1,66 @@
-//! Turning Python array-likes into checked numpy views, and releasing the GIL.
+//! Turning Python values into checked Rust values, and releasing the GIL.
 //!
 //! Every public function accepts any array-like (numpy arrays of any dtype that
-//! converts, CPU torch tensors through `__array__`, nested lists). The helpers here
-//! call `numpy.asarray(obj, dtype=...)` (no copy when the input already has that
-//! dtype), then check the rank. Strided or Fortran-ordered arrays are kept as they
-//! are; callers read them through `as_array()` (which honours strides) or copy them
-//! into standard layout with [`contiguous`], never by reinterpreting memory.
-
-// Not every helper is used by every build of the bindings.
-#![allow(dead_code)]
+//! converts, CPU torch tensors through `__array__`, nested lists). [`array`]
+//! calls `numpy.asarray(obj)` (cached; no copy when the input already has the
+//! wanted dtype), checks the dtype kind, then converts and checks the rank.
+//! Strided or Fortran-ordered arrays are kept as they are; callers read them
+//! through `as_array()` (which honours strides) or copy them into standard
+//! layout with [`contiguous`], never by reinterpreting memory.
+//!
+//! The scalar helpers ([`count`], [`positive_int`], [`finite_float`],
+//! [`non_negative_float`], [`float_pair`]) turn a keyword argument into a
+//! value or an `InvalidInputError` naming it with expected versus found, never
+//! a bare `TypeError`/`OverflowError`.
 
 use std::borrow::Cow;
 
 use ndarray::ArrayViewD;
 use numpy::{PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::sync::PyOnceLock;
+use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyString};
 
 use crate::error::Error;
 
-fn asarray<'py>(obj: &Bound<'py, PyAny>, dtype: &str) -> PyResult<Bound<'py, PyAny>> {
-    let py = obj.py();
-    let np = py.import("numpy")?;
-    let kwargs = PyDict::new(py);
-    kwargs.set_item("dtype", dtype)?;
-    np.getattr("asarray")?.call((obj,), Some(&kwargs))
+/// `numpy.asarray`, imported once per interpreter.
+fn asarray_fn(py: Python<'_>) -> PyResult<&Bound<'_, PyAny>> {
+    static ASARRAY: PyOnceLock<Py<PyAny>> = PyOnceLock::new();
+    ASARRAY
+        .get_or_try_init(py, || {
+            Ok::<_, PyErr>(py.import("numpy")?.getattr("asarray")?.unbind())
+        })
+        .map(|f| f.bind(py))
 }
 
-fn type_name(obj: &Bound<'_, PyAny>) -> String {
+fn asarray<'py>(obj: &Bound<'py, PyAny>, dtype: Option<&str>) -> PyResult<Bound<'py, PyAny>> {
+    let py = obj.py();
+    let f = asarray_fn(py)?;
+    match dtype {
+        None => f.call1((obj,)),
+        Some(dtype) => {
+            let kwargs = PyDict::new(py);
+            kwargs.set_item("dtype", dtype)?;
+            f.call((obj,), Some(&kwargs))
+        }
+    }
+}
+
+/// What a value is, for "found ..." in messages: its dtype, else its repr
+/// (shortened), else its type name.
+fn describe(obj: &Bound<'_, PyAny>) -> String {
     if let Ok(dtype) = obj.getattr("dtype") {
         return format!("dtype {dtype}");
     }
-    obj.get_type()
+    let type_name = obj
+        .get_type()
         .name()
         .map(|n| n.to_string())
-        .unwrap_or_else(|_| "an unknown object".into())
+        .unwrap_or_else(|_| "an unknown object".into());
+    match obj.repr() {
+        Ok(r) if r.to_string().chars().count() <= 60 => r.to_string(),
+        _ => type_name,
+    }
 }
 
 fn check_ndim(name: &str, shape: &[usize], ndim: &[usize]) -> Result<(), Error> {
@@ -54,89 +80,104 @@ fn check_ndim(name: &str, shape: &[usize], ndim: &[usize]) -> Result<(), Error> 
     Err(Error::invalid(name, expected, format!("shape {shape:?}")))
 }
 
-/// Convert `obj` to a float32 array whose rank is one of `ndim`.
+/// An element type the bindings read arrays of.
+pub(crate) trait Element: numpy::Element + Copy {
+    /// The numpy dtype converted to.
+    const DTYPE: &'static str;
+    /// The numpy dtype kinds accepted (`b`ool, `i`nt, `u`int, `f`loat).
+    const KINDS: &'static str;
+    /// "a numeric", "an integer", ...: the expected kind of array in messages.
+    const WHAT: &'static str;
+}
+
+impl Element for f32 {
+    const DTYPE: &'static str = "float32";
+    const KINDS: &'static str = "biuf";
+    const WHAT: &'static str = "a numeric";
+}
+
+/// Only integer (or boolean) input: float ids are an error, not rounded.
+impl Element for i64 {
+    const DTYPE: &'static str = "int64";
+    const KINDS: &'static str = "biu";
+    const WHAT: &'static str = "an integer";
+}
+
+/// Boolean and integer input (non-zero is true); floats and strings are not.
+impl Element for bool {
+    const DTYPE: &'static str = "bool";
+    const KINDS: &'static str = "biu";
+    const WHAT: &'static str = "a boolean";
+}
+
+/// Convert `obj` to an array of `T` whose rank is one of `ndim`.
 ///
-/// A value that numpy cannot convert to float32 (strings, objects, ragged lists)
+/// A value of another kind (strings, objects, ragged lists; floats where
+/// integers are expected), or unsigned 64-bit integers beyond the int64 range,
 /// is an `InvalidInputError` naming `name`.
+pub(crate) fn array<'py, T: Element>(
+    obj: &Bound<'py, PyAny>,
+    name: &str,
+    ndim: &[usize],
+) -> PyResult<PyReadonlyArrayDyn<'py, T>> {
+    let array = match obj.cast::<PyArrayDyn<T>>() {
+        Ok(a) => a.clone(),
+        Err(_) => {
+            let what = || format!("{} array-like", T::WHAT);
+            let converted =
+                asarray(obj, None).map_err(|_| Error::invalid(name, what(), describe(obj)))?;
+            let dtype = converted.getattr("dtype")?;
+            let kind: String = dtype.getattr("kind")?.extract()?;
+            let size: usize = converted.getattr("size")?.extract()?;
+            if size > 0 && !T::KINDS.contains(kind.as_str()) {
+                let found = format!("dtype {dtype}");
+                return Err(Error::invalid(name, format!("{} array", T::WHAT), found).into());
+            }
+            if T::DTYPE == "int64" && kind == "u" && size > 0 {
+                let max: u64 = converted.call_method0("max")?.extract()?;
+                if max > i64::MAX as u64 {
+                    return Err(Error::invalid(
+                        name,
+                        format!("integers in the int64 range (<= {})", i64::MAX),
+                        format!("{max}"),
+                    )
+                    .into());
+                }
+            }
+            asarray(&converted, Some(T::DTYPE))
+                .map_err(|_| Error::invalid(name, what(), describe(obj)))?
+                .cast_into::<PyArrayDyn<T>>()?
+        }
+    };
+    check_ndim(name, array.shape(), ndim)?;
+    Ok(array.readonly())
+}
+
+/// [`array`] of float32.
 pub(crate) fn f32_array<'py>(
     obj: &Bound<'py, PyAny>,
     name: &str,
     ndim: &[usize],
 ) -> PyResult<PyReadonlyArrayDyn<'py, f32>> {
-    let array = match obj.cast::<PyArrayDyn<f32>>() {
-        Ok(a) => a.clone(),
-        Err(_) => {
-            let kind = obj
-                .getattr("dtype")
-                .and_then(|d| d.getattr("kind"))
-                .and_then(|k| k.extract::<String>())
-                .ok();
-            if matches!(kind.as_deref(), Some(k) if !"biuf".contains(k)) {
-                return Err(Error::invalid(name, "a numeric array", type_name(obj)).into());
-            }
-            asarray(obj, "float32")
-                .map_err(|_| Error::invalid(name, "a numeric array-like", type_name(obj)))?
-                .cast_into::<PyArrayDyn<f32>>()?
-        }
-    };
-    check_ndim(name, array.shape(), ndim)?;
-    Ok(array.readonly())
+    array(obj, name, ndim)
 }
 
-/// Convert `obj` to an int64 array whose rank is one of `ndim`. Only integer
-/// (or boolean) input is accepted: float episode ids are an error, not rounded.
+/// [`array`] of int64.
 pub(crate) fn i64_array<'py>(
     obj: &Bound<'py, PyAny>,
     name: &str,
     ndim: &[usize],
 ) -> PyResult<PyReadonlyArrayDyn<'py, i64>> {
-    let array = match obj.cast::<PyArrayDyn<i64>>() {
-        Ok(a) => a.clone(),
-        Err(_) => {
-            let converted = obj
-                .py()
-                .import("numpy")?
-                .getattr("asarray")?
-                .call1((obj,))
-                .map_err(|_| Error::invalid(name, "an integer array-like", type_name(obj)))?;
-            let kind: String = converted.getattr("dtype")?.getattr("kind")?.extract()?;
-            let size: usize = converted.getattr("size")?.extract()?;
-            if !"biu".contains(kind.as_str()) && size > 0 {
-                return Err(Error::invalid(name, "an integer array", type_name(&converted)).into());
-            }
-            asarray(&converted, "int64")?.cast_into::<PyArrayDyn<i64>>()?
-        }
-    };
-    check_ndim(name, array.shape(), ndim)?;
-    Ok(array.readonly())
+    array(obj, name, ndim)
 }
 
-/// Convert `obj` to a boolean array whose rank is one of `ndim`. Boolean and
-/// integer input is accepted (non-zero is true); floats and strings are not.
+/// [`array`] of bool.
 pub(crate) fn bool_array<'py>(
     obj: &Bound<'py, PyAny>,
     name: &str,
     ndim: &[usize],
 ) -> PyResult<PyReadonlyArrayDyn<'py, bool>> {
-    let array = match obj.cast::<PyArrayDyn<bool>>() {
-        Ok(a) => a.clone(),
-        Err(_) => {
-            let converted = obj
-                .py()
-                .import("numpy")?
-                .getattr("asarray")?
-                .call1((obj,))
-                .map_err(|_| Error::invalid(name, "a boolean array-like", type_name(obj)))?;
-            let kind: String = converted.getattr("dtype")?.getattr("kind")?.extract()?;
-            let size: usize = converted.getattr("size")?.extract()?;
-            if !"biu".contains(kind.as_str()) && size > 0 {
-                return Err(Error::invalid(name, "a boolean array", type_name(&converted)).into());
-            }
-            asarray(&converted, "bool")?.cast_into::<PyArrayDyn<bool>>()?
-        }
-    };
-    check_ndim(name, array.shape(), ndim)?;
-    Ok(array.readonly())
+    array(obj, name, ndim)
 }
 
 /// A view in standard (C) layout: borrowed when the array already is, copied
@@ -148,9 +189,87 @@ pub(crate) fn contiguous<'a, T: Clone>(view: &'a ArrayViewD<'a, T>) -> Cow<'a, [
     }
 }
 
-/// Shape of a view as a plain vector (for error messages and checks).
-pub(crate) fn shape_of<T>(view: &ArrayViewD<'_, T>) -> Vec<usize> {
-    view.shape().to_vec()
+/// An integer (Python `int` or numpy integer; not `bool` or `float`) in
+/// `[min, max]`; `what` is "a non-negative integer" or "a positive integer".
+fn int_in(obj: &Bound<'_, PyAny>, name: &str, what: &str, min: u64, max: u64) -> PyResult<u64> {
+    let integral = !obj.is_instance_of::<PyBool>()
+        && !obj.is_instance_of::<PyFloat>()
+        && (obj.is_instance_of::<PyInt>() || obj.hasattr("__index__").unwrap_or(false));
+    let value = match integral {
+        true => obj.call_method0("__index__").ok(),
+        false => None,
+    };
+    let Some(value) = value else {
+        return Err(Error::invalid(name, what, describe(obj)).into());
+    };
+    match value.extract::<u64>() {
+        Ok(v) if (min..=max).contains(&v) => Ok(v),
+        _ if value.gt(max).unwrap_or(false) => {
+            Err(Error::invalid(name, format!("{what} <= {max}"), value.to_string()).into())
+        }
+        _ => Err(Error::invalid(name, what, value.to_string()).into()),
+    }
+}
+
+/// A count: an integer in `[0, max]` (`bool` is not a count).
+pub(crate) fn count(obj: &Bound<'_, PyAny>, name: &str, max: usize) -> PyResult<usize> {
+    Ok(int_in(obj, name, "a non-negative integer", 0, max as u64)? as usize)
+}
+
+/// A positive integer in `[1, max]`.
+// Shared helper for the controller bindings (`fstar_window`); allowed until they use it.
+#[allow(dead_code)]
+pub(crate) fn positive_int(obj: &Bound<'_, PyAny>, name: &str, max: usize) -> PyResult<usize> {
+    Ok(int_in(obj, name, "a positive integer", 1, max as u64)? as usize)
+}
+
+/// A real number (`int`, `float` or a numpy scalar; not `bool` or `str`) that
+/// passes `ok`; else an error saying `expected`.
+fn number(
+    obj: &Bound<'_, PyAny>,
+    name: &str,
+    expected: &str,
+    ok: impl Fn(f64) -> bool,
+) -> PyResult<f64> {
+    let value = match obj.is_instance_of::<PyBool>() || obj.is_instance_of::<PyString>() {
+        true => None,
+        false => obj.extract::<f64>().ok(),
+    };
+    match value {
+        Some(v) if ok(v) => Ok(v),
+        Some(v) => Err(Error::invalid(name, expected, v).into()),
+        None => Err(Error::invalid(name, expected, describe(obj)).into()),
+    }
+}
+
+/// A finite real number.
+pub(crate) fn finite_float(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
+    number(obj, name, "a finite number", f64::is_finite)
+}
+
+/// A finite number `>= 0`.
+pub(crate) fn non_negative_float(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
+    number(obj, name, "a finite number >= 0", |v| v.is_finite() && v >= 0.0)
+}
+
+/// Two finite numbers given as any sequence (tuple, list, array) of length 2.
+// Shared helper for the controller bindings (`fstar_bounds`); allowed until they use it.
+#[allow(dead_code)]
+pub(crate) fn float_pair(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<(f64, f64)> {
+    let expected = "a sequence of 2 finite numbers";
+    let bad = || Error::invalid(name, expected, describe(obj));
+    if obj.is_instance_of::<PyString>() {
+        return Err(bad().into());
+    }
+    let len = obj.len().map_err(|_| bad())?;
+    if len != 2 {
+        return Err(Error::invalid(name, expected, format!("length {len}")).into());
+    }
+    let item = |i: usize| -> PyResult<f64> {
+        let v = obj.get_item(i).map_err(|_| bad())?;
+        finite_float(&v, name).map_err(|_| bad().into())
+    };
+    Ok((item(0)?, item(1)?))
 }
 
 /// Release the GIL while `f` runs (the one place the bindings do so).

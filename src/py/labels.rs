@@ -4,33 +4,24 @@ use numpy::{IntoPyArray, PyArray1, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyList, PyMapping, PyTuple};
 
-use super::convert::{bool_array, contiguous, detach, f32_array, i64_array};
+use super::convert::{
+    bool_array, contiguous, count, detach, f32_array, i64_array, non_negative_float,
+};
 use crate::error::Error;
 use crate::labels::{self, FstarParams, Success};
 
+/// The largest `stable_frames`, `settle_delay` or `min_frames` accepted.
+const MAX_COUNT: usize = u32::MAX as usize;
+
 /// A non-negative integer parameter (`stable_frames`, `settle_delay`, `min_frames`).
 fn count_param(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<usize> {
-    let found = || obj.repr().map(|r| r.to_string()).unwrap_or_default();
-    if obj.is_instance_of::<pyo3::types::PyBool>() {
-        return Err(Error::invalid(name, "a non-negative integer", found()).into());
-    }
-    match obj.extract::<i64>() {
-        Ok(v) if v >= 0 => {
-            usize::try_from(v).map_err(|_| Error::invalid(name, "a non-negative integer", v).into())
-        }
-        _ => Err(Error::invalid(name, "a non-negative integer", found()).into()),
-    }
+    count(obj, name, MAX_COUNT)
 }
 
-/// A finite, non-negative float parameter (`contact_threshold`, `stable_tol`).
+/// A finite, non-negative float parameter (`contact_threshold`, `stable_tol`),
+/// checked again in float32 by the core.
 fn threshold_param(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f32> {
-    let value: f64 = obj.extract().map_err(|_| {
-        Error::invalid(
-            name,
-            "a finite number >= 0",
-            obj.repr().map(|r| r.to_string()).unwrap_or_default(),
-        )
-    })?;
+    let value = non_negative_float(obj, name)?;
     let v32 = value as f32;
     labels::check_threshold(name, v32)
         .map_err(|_| Error::invalid(name, "a finite number >= 0", value))?;

@@ -3,13 +3,16 @@
 //! with docstrings, aggregates and pandas helpers, is `zerotouch/metrics.py`.
 
 use std::borrow::Cow;
+use std::sync::{Mutex, MutexGuard};
 
 use ndarray::{Array2, ArrayView2, Ix2};
 use numpy::{IntoPyArray, PyReadonlyArrayDyn};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 
-use super::convert::{bool_array, contiguous, detach, f32_array, i64_array};
+use super::convert::{
+    bool_array, contiguous, detach, f32_array, finite_float, i64_array, non_negative_float,
+};
 use crate::error::Error;
 use crate::metrics::{self, Accumulator, Chunk, Config, Names, Report};
 
@@ -42,6 +45,24 @@ fn scale_of(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Option<[f32; 3]>> {
     })
 }
 
+/// The Python keyword names of `MetricsState.update`'s inputs (for error messages).
+const ACCUMULATOR_NAMES: Names = Names {
+    wrench_pred: "wrench_pred",
+    wrench_target: "wrench_target",
+    deformation_pred: "deformation_pred",
+    deformation_target: "deformation_target",
+    fstar_pred: "fstar_pred",
+    fstar_reference: "fstar_reference",
+};
+
+/// The `contact_threshold` keyword (None: the default).
+fn threshold_of(obj: Option<&Bound<'_, PyAny>>) -> PyResult<f32> {
+    match obj.filter(|o| !o.is_none()) {
+        None => Ok(Config::default().contact_threshold),
+        Some(o) => Ok(non_negative_float(o, "contact_threshold")? as f32),
+    }
+}
+
 /// The per-frame inputs of one chunk, converted and checked (owned numpy views).
 struct Inputs<'py> {
     episode_index: PyReadonlyArrayDyn<'py, i64>,
@@ -51,6 +72,7 @@ struct Inputs<'py> {
     fstar: Option<ArrayPair<'py>>,
     eligible: Option<PyReadonlyArrayDyn<'py, bool>>,
     fz: Option<PyReadonlyArrayDyn<'py, f32>>,
+    frame_index: Option<PyReadonlyArrayDyn<'py, i64>>,
 }
 
 /// A prediction array and its target.
@@ -88,6 +110,7 @@ impl<'py> Inputs<'py> {
         fstar: Pair<'_, 'py>,
         eligible: Option<&Bound<'py, PyAny>>,
         fz: Option<&Bound<'py, PyAny>>,
+        frame_index: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Self> {
         Ok(Inputs {
             episode_index: i64_array(episode_index, "episode_index", &[1])?,
@@ -101,6 +124,7 @@ impl<'py> Inputs<'py> {
             fstar: pair(fstar, (names.fstar_pred, names.fstar_reference), &[1])?,
             eligible: opt(eligible, |o| bool_array(o, "eligible", &[1]))?,
             fz: opt(fz, |o| f32_array(o, "fz", &[1]))?,
+            frame_index: opt(frame_index, |o| i64_array(o, "frame_index", &[1]))?,
         })
     }
 }
@@ -113,6 +137,7 @@ struct Flat<'a> {
     fstar_reference: Option<Cow<'a, [f32]>>,
     eligible: Option<Cow<'a, [bool]>>,
     fz: Option<Cow<'a, [f32]>>,
+    frame_index: Option<Cow<'a, [i64]>>,
 }
 
 /// Run `f` on the chunk built from `inputs`, with the GIL released.
@@ -138,6 +163,7 @@ fn with_chunk<T: Send>(
         .map(|(p, r)| (p.as_array(), r.as_array()));
     let eligible = inputs.eligible.as_ref().map(|m| m.as_array());
     let fz = inputs.fz.as_ref().map(|m| m.as_array());
+    let frame_index = inputs.frame_index.as_ref().map(|m| m.as_array());
     let result = detach(py, || {
         let flat = Flat {
             episode_index: contiguous(&idx),
@@ -146,6 +172,7 @@ fn with_chunk<T: Send>(
             fstar_reference: fstar.as_ref().map(|(_, r)| contiguous(r)),
             eligible: eligible.as_ref().map(contiguous),
             fz: fz.as_ref().map(contiguous),
+            frame_index: frame_index.as_ref().map(contiguous),
         };
         let chunk = Chunk {
             episode_index: &flat.episode_index,
@@ -158,6 +185,7 @@ fn with_chunk<T: Send>(
                 .zip(flat.fstar_reference.as_deref()),
             eligible: flat.eligible.as_deref(),
             fz: flat.fz.as_deref(),
+            frame_index: flat.frame_index.as_deref(),
             names,
         };
         f(&chunk)
@@ -251,6 +279,7 @@ fn wrench_table<'py>(
         (None, None),
         None,
         None,
+        None,
     )?;
     one_shot(py, Config::default(), inputs)
 }
@@ -279,13 +308,14 @@ fn deformation_table<'py>(
         (None, None),
         None,
         None,
+        None,
     )?;
     one_shot(py, config, inputs)
 }
 
 /// Per-episode F* tables (see `zerotouch.metrics.fstar_per_episode`).
 #[pyfunction]
-#[pyo3(signature = (pred_fstar, reference, episode_index, *, eligible=None, fz=None, contact_threshold=0.2))]
+#[pyo3(signature = (pred_fstar, reference, episode_index, *, eligible=None, fz=None, contact_threshold=None))]
 #[allow(clippy::too_many_arguments)]
 fn fstar_table<'py>(
     py: Python<'py>,
@@ -294,10 +324,10 @@ fn fstar_table<'py>(
     episode_index: &Bound<'py, PyAny>,
     eligible: Option<&Bound<'py, PyAny>>,
     fz: Option<&Bound<'py, PyAny>>,
-    contact_threshold: f32,
+    contact_threshold: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let config = Config {
-        contact_threshold,
+        contact_threshold: threshold_of(contact_threshold)?,
         ..Config::default()
     };
     let inputs = Inputs::new(
@@ -309,43 +339,72 @@ fn fstar_table<'py>(
         (Some(pred_fstar), Some(reference)),
         eligible,
         fz,
+        None,
     )?;
     one_shot(py, config, inputs)
 }
 
-/// `100 * (baseline - value) / baseline`; a zero or non-finite baseline is an error.
+/// `100 * (baseline - value) / baseline` (see `crate::metrics::reduction_percent`).
 #[pyfunction]
-fn reduction_percent(baseline: f64, value: f64) -> PyResult<f64> {
+fn reduction_percent(baseline: &Bound<'_, PyAny>, value: &Bound<'_, PyAny>) -> PyResult<f64> {
+    let (baseline, value) = (
+        finite_float(baseline, "baseline")?,
+        finite_float(value, "value")?,
+    );
     Ok(metrics::reduction_percent(baseline, value)?)
 }
 
 /// Mergeable, picklable state of `zerotouch.metrics.MetricsAccumulator`.
-#[pyclass(module = "zerotouch._core")]
+///
+/// The accumulator sits behind a mutex: concurrent `update`s from several
+/// threads are applied one after the other, and `merge` folds in a snapshot of
+/// `other` (so `state.merge(state)` works and two states merging into each
+/// other cannot deadlock).
+#[pyclass(module = "zerotouch._core", frozen)]
 struct MetricsState {
-    acc: Accumulator,
+    acc: Mutex<Accumulator>,
+}
+
+impl MetricsState {
+    fn wrap(acc: Accumulator) -> Self {
+        MetricsState {
+            acc: Mutex::new(acc),
+        }
+    }
+
+    /// The accumulator (a panic while it was held cannot leave it half-updated:
+    /// every change is validated before it is applied).
+    fn lock(&self) -> MutexGuard<'_, Accumulator> {
+        self.acc.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn snapshot(&self) -> Accumulator {
+        self.lock().clone()
+    }
 }
 
 #[pymethods]
 impl MetricsState {
     #[new]
-    #[pyo3(signature = (*, deformation_scale=None, contact_threshold=0.2))]
-    fn new(deformation_scale: Option<&Bound<'_, PyAny>>, contact_threshold: f32) -> PyResult<Self> {
+    #[pyo3(signature = (*, deformation_scale=None, contact_threshold=None))]
+    fn new(
+        deformation_scale: Option<&Bound<'_, PyAny>>,
+        contact_threshold: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Self> {
         let config = Config {
             deformation_scale: scale_of(deformation_scale)?,
-            contact_threshold,
+            contact_threshold: threshold_of(contact_threshold)?,
         };
-        Ok(MetricsState {
-            acc: Accumulator::new(config)?,
-        })
+        Ok(Self::wrap(Accumulator::new(config)?))
     }
 
     /// Fold in one chunk of frames (see `MetricsAccumulator.update`).
     #[pyo3(signature = (episode_index, *, wrench_pred=None, wrench_target=None, mask=None,
         deformation_pred=None, deformation_target=None, fstar_pred=None, fstar_reference=None,
-        eligible=None, fz=None))]
+        eligible=None, fz=None, frame_index=None))]
     #[allow(clippy::too_many_arguments)]
     fn update<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         episode_index: &Bound<'py, PyAny>,
         wrench_pred: Option<&Bound<'py, PyAny>>,
@@ -357,9 +416,10 @@ impl MetricsState {
         fstar_reference: Option<&Bound<'py, PyAny>>,
         eligible: Option<&Bound<'py, PyAny>>,
         fz: Option<&Bound<'py, PyAny>>,
+        frame_index: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<()> {
         let inputs = Inputs::new(
-            &Names::ACCUMULATOR,
+            &ACCUMULATOR_NAMES,
             episode_index,
             (wrench_pred, wrench_target),
             mask,
@@ -367,49 +427,51 @@ impl MetricsState {
             (fstar_pred, fstar_reference),
             eligible,
             fz,
+            frame_index,
         )?;
-        let acc = &mut self.acc;
-        with_chunk(py, &inputs, Names::ACCUMULATOR, |chunk| acc.update(chunk))
+        // The lock is taken with the GIL released (another updater may hold it).
+        with_chunk(py, &inputs, ACCUMULATOR_NAMES, |chunk| {
+            self.lock().update(chunk)
+        })
     }
 
-    /// Fold in another state (a shard; its frames count as later in time).
-    fn merge(&mut self, other: &MetricsState) -> PyResult<()> {
-        Ok(self.acc.merge(&other.acc)?)
+    /// Fold in another state (a shard); see `MetricsAccumulator.merge`.
+    fn merge(&self, py: Python<'_>, other: &MetricsState) -> PyResult<()> {
+        let other = other.snapshot();
+        Ok(detach(py, || self.lock().merge(&other))?)
     }
 
     /// Per-episode tables and aggregates as a dict of numpy arrays.
     fn compute<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        report_dict(py, self.acc.compute())
+        let report = detach(py, || self.lock().compute());
+        report_dict(py, report)
     }
 
     /// A copy of the state.
     fn copy(&self) -> Self {
-        MetricsState {
-            acc: self.acc.clone(),
-        }
+        Self::wrap(self.snapshot())
     }
 
     /// The settings: (deformation_scale or None, contact_threshold).
     fn config(&self) -> (Option<[f32; 3]>, f32) {
-        let c = self.acc.config();
+        let c = *self.lock().config();
         (c.deformation_scale, c.contact_threshold)
     }
 
     /// Serialise to bytes (`from_bytes` reverses it).
     fn to_bytes<'py>(&self, py: Python<'py>) -> Bound<'py, PyBytes> {
-        PyBytes::new(py, &self.acc.to_bytes())
+        let bytes = detach(py, || self.lock().to_bytes());
+        PyBytes::new(py, &bytes)
     }
 
     /// Rebuild a state from `to_bytes` output.
     #[staticmethod]
     fn from_bytes(state: &[u8]) -> PyResult<Self> {
-        Ok(MetricsState {
-            acc: Accumulator::from_bytes(state)?,
-        })
+        Ok(Self::wrap(Accumulator::from_bytes(state)?))
     }
 
     fn __len__(&self) -> usize {
-        self.acc.len()
+        self.lock().len()
     }
 
     fn __reduce__<'py>(
@@ -417,7 +479,7 @@ impl MetricsState {
     ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyBytes>,))> {
         let py = slf.py();
         let ctor = slf.get_type().getattr("from_bytes")?;
-        Ok((ctor, (slf.borrow().to_bytes(py),)))
+        Ok((ctor, (slf.get().to_bytes(py),)))
     }
 }
 
