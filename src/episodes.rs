@@ -4,6 +4,9 @@
 //! unsorted (SPEC section 0). [`Episodes`] is a CSR-style index: for each episode,
 //! in ascending id order, the positions of its frames in the original arrays, in
 //! their original (time) order. Labels, metrics and replay all iterate over it.
+//!
+//! [`median`] is the one per-episode median of the crate (the F* label, the
+//! metrics' F* prediction and the controller's latched window all use it).
 
 use crate::error::{Error, Result};
 
@@ -105,9 +108,40 @@ impl Episodes {
     }
 }
 
+/// The numpy median (reorders `values`): the middle value, or the mean of the
+/// two middle values for an even count, computed in f64; NaN for an empty
+/// slice. Values are ordered by `f64::total_cmp`. For `f32` input, rounding the
+/// result once to `f32` gives numpy's median of the float32 array.
+pub fn median<T: Copy + Into<f64>>(values: &mut [T]) -> f64 {
+    let n = values.len();
+    if n == 0 {
+        return f64::NAN;
+    }
+    let key = |v: &T| -> f64 { (*v).into() };
+    let (left, upper, _) = values.select_nth_unstable_by(n / 2, |a, b| key(a).total_cmp(&key(b)));
+    let upper = key(upper);
+    if n % 2 == 1 {
+        return upper;
+    }
+    let lower = left.iter().map(key).fold(f64::NEG_INFINITY, f64::max);
+    (lower + upper) / 2.0
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn median_matches_numpy_convention() {
+        assert_eq!(median(&mut [3.0f32, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&mut [4.0f64, 1.0, 3.0, 2.0]), 2.5);
+        assert!(median::<f32>(&mut []).is_nan());
+        assert_eq!(median(&mut [f32::MAX, f32::MAX]) as f32, f32::MAX);
+        assert_eq!(
+            median(&mut [0.1f32, 0.2]),
+            (f64::from(0.1f32) + f64::from(0.2f32)) / 2.0
+        );
+    }
 
     #[test]
     fn groups_interleaved_ids_in_time_order() {

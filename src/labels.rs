@@ -87,6 +87,15 @@ pub enum Reason {
 }
 
 impl Reason {
+    /// Every reason, in SPEC order (`Eligible` first).
+    pub const ALL: [Reason; 5] = [
+        Reason::Eligible,
+        Reason::Unsuccessful,
+        Reason::NoContact,
+        Reason::NeverSettled,
+        Reason::WindowTooShort,
+    ];
+
     /// The SPEC name: `""` for eligible episodes, else e.g. `"no_contact"`.
     pub fn as_str(self) -> &'static str {
         match self {
@@ -191,20 +200,9 @@ pub fn label_episode(
 /// The numpy median of finite values (reorders `values`): the middle value, or
 /// the mean of the two middle values for an even count, computed in f64 and
 /// rounded once to f32 (the same number numpy gives for a float32 array).
-/// NaN for an empty slice.
+/// NaN for an empty slice. See [`crate::episodes::median`].
 pub fn median(values: &mut [f32]) -> f32 {
-    let n = values.len();
-    if n == 0 {
-        return f32::NAN;
-    }
-    let k = n / 2;
-    let (left, upper, _) = values.select_nth_unstable_by(k, f32::total_cmp);
-    let upper = *upper;
-    if n % 2 == 1 {
-        return upper;
-    }
-    let lower = left.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    ((f64::from(lower) + f64::from(upper)) / 2.0) as f32
+    crate::episodes::median(values) as f32
 }
 
 /// Trial outcomes for [`extract_fstar`].
@@ -245,6 +243,25 @@ impl FstarLabels {
     /// One flag per episode: true when it has a label.
     pub fn eligible(&self) -> Vec<bool> {
         self.reason.iter().map(|&r| r == Reason::Eligible).collect()
+    }
+
+    /// Broadcast each episode's F* to frames: the F* of each frame's episode
+    /// (NaN where ineligible). Every id must be one of [`FstarLabels::episode`].
+    /// This is the one F*-to-frames broadcast (labels, metrics references and
+    /// training targets use it).
+    pub fn per_frame(&self, episode_index: &[i64]) -> Result<Vec<f32>> {
+        episode_index
+            .iter()
+            .enumerate()
+            .map(|(i, id)| match self.episode.binary_search(id) {
+                Ok(k) => Ok(self.fstar[k]),
+                Err(_) => Err(Error::invalid(
+                    "episode_index",
+                    "ids of the labelled episodes",
+                    format!("episode {id} at index {i}"),
+                )),
+            })
+            .collect()
     }
 
     fn from_labels(episode: Vec<i64>, labels: Vec<EpisodeLabel>) -> Self {

@@ -236,3 +236,22 @@ def test_conversion_errors_name_the_argument() -> None:
         zerotouch.labels.extract_fstar(f, f, ep, settle_delay=1.5)  # type: ignore[arg-type]
     with pytest.raises(Err, match="frame_index: expected an integer array"):
         m.MetricsAccumulator().update(ep, fstar_pred=f, fstar_reference=f, frame_index=f)
+
+
+def test_fstar_labels_typed_result_pickles_and_reasons_come_from_core() -> None:
+    assert zerotouch._core.FSTAR_REASONS == (
+        "", "unsuccessful", "no_contact", "never_settled", "window_too_short"
+    )
+    assert zerotouch.labels.REASONS is zerotouch._core.FSTAR_REASONS
+    g = np.r_[np.linspace(0, 1, 5), np.ones(10)].astype(np.float32)
+    fz = np.r_[np.zeros(3), np.full(12, -2.0)].astype(np.float32)
+    ids = np.r_[np.zeros(15, np.int64), np.ones(15, np.int64)]
+    lab = zerotouch.labels.extract_fstar(np.r_[fz, np.zeros(15, np.float32)], np.r_[g, g], ids)
+    assert isinstance(lab, zerotouch._core.FstarLabels)
+    assert lab.reason == ["", "no_contact"] and lab.fstar[0] == np.float32(-2.0)
+    back = pickle.loads(pickle.dumps(lab))
+    for name in ("episode", "fstar", "eligible", "onset", "closure_end", "settle_start", "settle_end"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(lab, name))
+        assert not getattr(back, name).flags.writeable
+    assert back.reason == lab.reason and repr(back) == repr(lab)
+    np.testing.assert_array_equal(lab.per_frame(np.array([1, 0], np.uint8)), [np.nan, -2.0])

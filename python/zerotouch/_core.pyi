@@ -11,6 +11,7 @@ import numpy.typing as npt
 __version__: str
 
 # --- labels ---
+FSTAR_REASONS: tuple[str, ...]
 def extract_fstar(
     fz: npt.ArrayLike,
     gripper: npt.ArrayLike,
@@ -23,16 +24,37 @@ def extract_fstar(
     stable_frames: int | None = None,
     settle_delay: int | None = None,
     min_frames: int | None = None,
-) -> tuple[
-    npt.NDArray[np.int64],
-    npt.NDArray[np.float32],
-    npt.NDArray[np.bool_],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.int64],
-    list[str],
-]: ...
+) -> FstarLabels: ...
+
+@final
+class FstarLabels:
+    """Per-episode F* labels (SPEC section 3), episodes in ascending id order."""
+
+    @property
+    def episode(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def fstar(self) -> npt.NDArray[np.float32]: ...
+    @property
+    def eligible(self) -> npt.NDArray[np.bool_]: ...
+    @property
+    def onset(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def closure_end(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def settle_start(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def settle_end(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def reason(self) -> list[str]: ...
+    def __len__(self) -> int: ...
+    def per_frame(self, episode_index: npt.ArrayLike) -> npt.NDArray[np.float32]: ...
+    def to_dict(self) -> dict[str, Any]: ...
+    def to_pandas(self) -> Any: ...
+    @staticmethod
+    def _from_state(
+        state: tuple[list[int], list[float], list[list[int]], list[str]],
+    ) -> FstarLabels: ...
+    def __reduce__(self) -> tuple[Any, tuple[Any]]: ...
 def precontact_mask(
     fz: npt.ArrayLike,
     episode_index: npt.ArrayLike,

@@ -40,151 +40,36 @@ The computation runs in Rust, episodes in parallel, with the GIL released.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
 from zerotouch import _core
-from zerotouch.errors import InvalidInputError
-
-if TYPE_CHECKING:
-    import pandas  # type: ignore[import-untyped]
 
 __all__ = ["FstarLabels", "extract_fstar", "precontact_mask", "REASONS"]
 
-#: The possible values of :attr:`FstarLabels.reason` ("" = eligible).
-REASONS: tuple[str, ...] = (
-    "",
-    "unsuccessful",
-    "no_contact",
-    "never_settled",
-    "window_too_short",
-)
+#: The possible values of :attr:`FstarLabels.reason` ("" = eligible), from the core.
+REASONS: tuple[str, ...] = _core.FSTAR_REASONS
 
-_INDEX_FIELDS = ("onset", "closure_end", "settle_start", "settle_end")
+FstarLabels = _core.FstarLabels
+"""Per-episode F* labels (a frozen class of the core), one entry per episode in
+ascending id order; the arrays are read-only.
 
+Attributes:
+    episode: (E,) int64 episode ids, ascending.
+    fstar: (E,) float32 settled compression force F* in N (negative =
+        compression), NaN where the episode is ineligible.
+    eligible: (E,) bool, true where the episode has a label.
+    onset, closure_end, settle_start, settle_end: (E,) int64 frame offsets
+        within the episode (``settle_start`` may lie beyond the episode end;
+        ``settle_end`` is exclusive), -1 where undefined.
+    reason: one string per episode: "" if eligible, else one of :data:`REASONS`.
 
-def _readonly(array: np.ndarray) -> np.ndarray:
-    array.flags.writeable = False
-    return array
-
-
-@dataclass(frozen=True, repr=False, eq=False)
-class FstarLabels:
-    """Per-episode F* labels, one entry per episode in ascending id order.
-
-    The arrays are read-only.
-
-    Attributes:
-        episode: (E,) int64 episode ids, ascending.
-        fstar: (E,) float32 settled compression force F* in N (negative =
-            compression), NaN where the episode is ineligible.
-        eligible: (E,) bool, true where the episode has a label.
-        onset: (E,) int64 first contact frame (offset within the episode), -1
-            where undefined.
-        closure_end: (E,) int64 frame where the gripper stopped closing, -1
-            where undefined.
-        settle_start: (E,) int64 first frame of the settling window
-            (``closure_end + settle_delay``; may lie beyond the episode end),
-            -1 where undefined.
-        settle_end: (E,) int64 exclusive end of the settling window, -1 where
-            undefined.
-        reason: one string per episode: "" if eligible, else "unsuccessful",
-            "no_contact", "never_settled" or "window_too_short".
-    """
-
-    episode: npt.NDArray[np.int64]
-    fstar: npt.NDArray[np.float32]
-    eligible: npt.NDArray[np.bool_]
-    onset: npt.NDArray[np.int64]
-    closure_end: npt.NDArray[np.int64]
-    settle_start: npt.NDArray[np.int64]
-    settle_end: npt.NDArray[np.int64]
-    reason: list[str]
-
-    def __len__(self) -> int:
-        return int(self.episode.shape[0])
-
-    def __repr__(self) -> str:
-        n = len(self)
-        counts: dict[str, int] = {}
-        for r in self.reason:
-            if r:
-                counts[r] = counts.get(r, 0) + 1
-        eligible = int(self.eligible.sum())
-        parts = [f"{n} episodes", f"{eligible} eligible"]
-        parts += [f"{k}={v}" for k, v in sorted(counts.items())]
-        if eligible:
-            f = self.fstar[self.eligible]
-            parts.append(f"F* median {float(np.median(f)):.3f} N [{float(f.min()):.3f}, {float(f.max()):.3f}]")
-        return f"FstarLabels({', '.join(parts)})"
-
-    def per_frame(self, episode_index: npt.ArrayLike) -> npt.NDArray[np.float32]:
-        """Broadcast each episode's F* to its frames.
-
-        The result is the ``reference`` argument of
-        :func:`zerotouch.metrics.fstar_errors`.
-
-        Args:
-            episode_index: (N,) episode id per frame; every id must be one of
-                :attr:`episode`.
-
-        Returns:
-            (N,) float32: the F* of each frame's episode, NaN where that episode is
-            ineligible.
-
-        Raises:
-            InvalidInputError: ``episode_index`` is not 1-d integer, or holds an id
-                these labels do not have.
-        """
-        ids = _episode_ids(episode_index)
-        pos = np.minimum(np.searchsorted(self.episode, ids), len(self) - 1)
-        known = self.episode[pos] == ids
-        if not known.all():
-            i = int(np.flatnonzero(~known)[0])
-            raise InvalidInputError(
-                f"episode_index: expected ids of the labelled episodes, found episode {int(ids[i])} at index {i}"
-            )
-        return self.fstar[pos]
-
-    def to_dict(self) -> dict[str, Any]:
-        """The labels as a dict of per-episode arrays (and the ``reason`` list).
-
-        Returns:
-            {"episode", "fstar", "eligible", "onset", "closure_end",
-            "settle_start", "settle_end", "reason"} -> values.
-        """
-        return {
-            "episode": self.episode,
-            "fstar": self.fstar,
-            "eligible": self.eligible,
-            **{k: getattr(self, k) for k in _INDEX_FIELDS},
-            "reason": list(self.reason),
-        }
-
-    def to_pandas(self) -> pandas.DataFrame:
-        """The labels as a pandas DataFrame indexed by episode id (needs pandas).
-
-        Returns:
-            DataFrame with columns fstar, eligible, onset, closure_end,
-            settle_start, settle_end, reason; index ``episode``.
-        """
-        import pandas as pd
-
-        data = self.to_dict()
-        episode = data.pop("episode")
-        return pd.DataFrame(data, index=pd.Index(episode, name="episode"))
-
-
-def _episode_ids(episode_index: npt.ArrayLike) -> npt.NDArray[np.int64]:
-    ids = np.asarray(episode_index)
-    if ids.ndim != 1:
-        raise InvalidInputError(f"episode_index: expected a 1-d array, found shape {ids.shape}")
-    if ids.size and ids.dtype.kind not in "biu":
-        raise InvalidInputError(f"episode_index: expected an integer array, found dtype {ids.dtype}")
-    return ids.astype(np.int64, copy=False)
+Methods: ``len(labels)``, ``per_frame(episode_index)`` (each frame's episode
+F*, NaN where ineligible: the ``reference`` of
+:func:`zerotouch.metrics.fstar_errors`), ``to_dict()``, ``to_pandas()``; it
+pickles.
+"""
 
 
 def extract_fstar(
@@ -230,7 +115,7 @@ def extract_fstar(
             episode or missing an episode, or an invalid parameter. The message
             names the argument and gives expected versus found.
     """
-    (episode, fstar, eligible, onset, closure_end, settle_start, settle_end, reason) = _core.extract_fstar(
+    return _core.extract_fstar(
         fz,
         gripper,
         episode_index,
@@ -241,16 +126,6 @@ def extract_fstar(
         stable_frames=stable_frames,
         settle_delay=settle_delay,
         min_frames=min_frames,
-    )
-    return FstarLabels(
-        episode=_readonly(episode),
-        fstar=_readonly(fstar),
-        eligible=_readonly(eligible),
-        onset=_readonly(onset),
-        closure_end=_readonly(closure_end),
-        settle_start=_readonly(settle_start),
-        settle_end=_readonly(settle_end),
-        reason=reason,
     )
 
 

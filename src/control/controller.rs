@@ -246,7 +246,7 @@ pub fn check_fstar_bounds((lo, hi): (f64, f64)) -> Result<()> {
 
 /// Median of the finite values in `values` (numpy convention: the mean of the
 /// two middle values for an even count), clamped to `bounds`; None when there
-/// is no finite value. Sorts `values` in place (non-finite entries go last).
+/// is no finite value. Reorders `values` in place (non-finite entries go last).
 pub fn latch_target(values: &mut [f64], bounds: (f64, f64)) -> Option<f64> {
     let mut n = 0;
     for i in 0..values.len() {
@@ -259,12 +259,7 @@ pub fn latch_target(values: &mut [f64], bounds: (f64, f64)) -> Option<f64> {
     if finite.is_empty() {
         return None;
     }
-    finite.sort_unstable_by(|a, b| a.total_cmp(b));
-    let m = if n % 2 == 1 {
-        finite[n / 2]
-    } else {
-        (finite[n / 2 - 1] + finite[n / 2]) / 2.0
-    };
+    let m = crate::episodes::median(finite);
     Some(m.max(bounds.0).min(bounds.1))
 }
 

@@ -498,27 +498,13 @@ impl Accumulator {
             if let Some(f) = &s.fstar {
                 let t = report.fstar.get_or_insert_with(FstarTable::default);
                 t.episodes.push(id);
-                t.prediction.push(median(&f.predictions()));
+                t.prediction
+                    .push(crate::episodes::median(&mut f.predictions()));
                 t.reference.push(s.reference.map_or(f64::NAN, f64::from));
                 t.eligible_frames.push(f.len() as u64);
             }
         }
         report
-    }
-}
-
-/// Median of `values` in f64 (mean of the middle two for an even count); NaN when empty.
-pub fn median(values: &[f32]) -> f64 {
-    if values.is_empty() {
-        return f64::NAN;
-    }
-    let mut v = values.to_vec();
-    v.sort_unstable_by(f32::total_cmp);
-    let m = v.len() / 2;
-    if v.len() % 2 == 1 {
-        f64::from(v[m])
-    } else {
-        (f64::from(v[m - 1]) + f64::from(v[m])) / 2.0
     }
 }
 

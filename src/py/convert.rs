@@ -249,7 +249,9 @@ pub(crate) fn finite_float(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> 
 
 /// A finite number `>= 0`.
 pub(crate) fn non_negative_float(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
-    number(obj, name, "a finite number >= 0", |v| v.is_finite() && v >= 0.0)
+    number(obj, name, "a finite number >= 0", |v| {
+        v.is_finite() && v >= 0.0
+    })
 }
 
 /// Two finite numbers given as any sequence (tuple, list, array) of length 2.

@@ -2,13 +2,13 @@
 
 use numpy::{IntoPyArray, PyArray1, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::prelude::*;
-use pyo3::types::{PyList, PyMapping, PyTuple};
+use pyo3::types::{PyDict, PyMapping, PyTuple};
 
 use super::convert::{
     bool_array, contiguous, count, detach, f32_array, i64_array, non_negative_float,
 };
 use crate::error::Error;
-use crate::labels::{self, FstarParams, Success};
+use crate::labels::{self, FstarParams, Reason, Success};
 
 /// The largest `stable_frames`, `settle_delay` or `min_frames` accepted.
 const MAX_COUNT: usize = u32::MAX as usize;
@@ -89,20 +89,214 @@ fn optional_mask(obj: Option<&Bound<'_, PyAny>>, name: &str) -> PyResult<Option<
     }
 }
 
-type LabelArrays<'py> = (
-    Bound<'py, PyArray1<i64>>,
-    Bound<'py, PyArray1<f32>>,
-    Bound<'py, PyArray1<bool>>,
-    Bound<'py, PyArray1<i64>>,
-    Bound<'py, PyArray1<i64>>,
-    Bound<'py, PyArray1<i64>>,
-    Bound<'py, PyArray1<i64>>,
-    Bound<'py, PyList>,
-);
+/// A read-only numpy copy of `values`.
+fn frozen<'py, T: numpy::Element>(py: Python<'py>, values: Vec<T>) -> PyResult<Py<PyArray1<T>>> {
+    let a = values.into_pyarray(py);
+    a.getattr("flags")?.setattr("writeable", false)?;
+    Ok(a.unbind())
+}
 
-/// F* labels per episode (SPEC section 3). Returns the tuple
-/// `(episode, fstar, eligible, onset, closure_end, settle_start, settle_end, reason)`;
-/// `zerotouch.labels.extract_fstar` wraps it in an `FstarLabels`.
+/// Per-episode F* labels (SPEC section 3), one entry per episode in ascending
+/// id order; the arrays are read-only.
+///
+/// Attributes: `episode` (E,) int64 ids; `fstar` (E,) float32 settled
+/// compression force (N, negative = compression; NaN where ineligible);
+/// `eligible` (E,) bool; `onset`, `closure_end`, `settle_start` (may lie beyond
+/// the episode end), `settle_end` (exclusive): (E,) int64 frame offsets within
+/// the episode, -1 where undefined; `reason`: one string per episode, "" if
+/// eligible, else one of `FSTAR_REASONS`.
+#[pyclass(module = "zerotouch._core", frozen)]
+struct FstarLabels {
+    labels: labels::FstarLabels,
+    #[pyo3(get)]
+    episode: Py<PyArray1<i64>>,
+    #[pyo3(get)]
+    fstar: Py<PyArray1<f32>>,
+    #[pyo3(get)]
+    eligible: Py<PyArray1<bool>>,
+    #[pyo3(get)]
+    onset: Py<PyArray1<i64>>,
+    #[pyo3(get)]
+    closure_end: Py<PyArray1<i64>>,
+    #[pyo3(get)]
+    settle_start: Py<PyArray1<i64>>,
+    #[pyo3(get)]
+    settle_end: Py<PyArray1<i64>>,
+}
+
+/// The per-episode fields, in the order of `to_dict`, `to_pandas` and pickling.
+const FIELDS: [&str; 8] = [
+    "episode",
+    "fstar",
+    "eligible",
+    "onset",
+    "closure_end",
+    "settle_start",
+    "settle_end",
+    "reason",
+];
+
+impl FstarLabels {
+    fn wrap(py: Python<'_>, l: labels::FstarLabels) -> PyResult<Self> {
+        Ok(FstarLabels {
+            episode: frozen(py, l.episode.clone())?,
+            fstar: frozen(py, l.fstar.clone())?,
+            eligible: frozen(py, l.eligible())?,
+            onset: frozen(py, l.onset.clone())?,
+            closure_end: frozen(py, l.closure_end.clone())?,
+            settle_start: frozen(py, l.settle_start.clone())?,
+            settle_end: frozen(py, l.settle_end.clone())?,
+            labels: l,
+        })
+    }
+}
+
+#[pymethods]
+impl FstarLabels {
+    /// One reason string per episode ("" = eligible).
+    #[getter]
+    fn reason(&self) -> Vec<&'static str> {
+        self.labels.reason.iter().map(|r| r.as_str()).collect()
+    }
+
+    fn __len__(&self) -> usize {
+        self.labels.len()
+    }
+
+    fn __repr__(&self) -> String {
+        let l = &self.labels;
+        let mut parts = vec![format!("{} episodes", l.len())];
+        let mut f: Vec<f32> = (0..l.len())
+            .filter(|&i| l.reason[i] == Reason::Eligible)
+            .map(|i| l.fstar[i])
+            .collect();
+        parts.push(format!("{} eligible", f.len()));
+        let mut counts: Vec<(&str, usize)> = Reason::ALL[1..]
+            .iter()
+            .map(|r| (r.as_str(), l.reason.iter().filter(|x| *x == r).count()))
+            .filter(|(_, n)| *n > 0)
+            .collect();
+        counts.sort();
+        parts.extend(counts.iter().map(|(k, n)| format!("{k}={n}")));
+        if !f.is_empty() {
+            let (lo, hi) = f
+                .iter()
+                .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
+                    (a.min(v), b.max(v))
+                });
+            let m = labels::median(&mut f);
+            parts.push(format!("F* median {m:.3} N [{lo:.3}, {hi:.3}]"));
+        }
+        format!("FstarLabels({})", parts.join(", "))
+    }
+
+    /// Broadcast each episode's F* to its frames: (N,) float32, NaN where the
+    /// episode is ineligible (the `reference` of `zerotouch.metrics.fstar_errors`).
+    /// Every id of `episode_index` must be one of `episode`.
+    fn per_frame<'py>(
+        &self,
+        py: Python<'py>,
+        episode_index: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray1<f32>>> {
+        let ids = i64_array(episode_index, "episode_index", &[1])?;
+        let view = ids.as_array();
+        let ids = contiguous(&view);
+        let out = detach(py, || self.labels.per_frame(&ids))?;
+        Ok(out.into_pyarray(py))
+    }
+
+    /// The labels as a dict of per-episode arrays (and the `reason` list).
+    fn to_dict<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(slf.py());
+        for name in FIELDS {
+            d.set_item(name, slf.getattr(name)?)?;
+        }
+        Ok(d)
+    }
+
+    /// The labels as a pandas DataFrame indexed by episode id (needs pandas).
+    fn to_pandas<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyAny>> {
+        let py = slf.py();
+        let pd = py.import("pandas")?;
+        let data = Self::to_dict(slf)?;
+        let episode = data.get_item("episode")?;
+        data.del_item("episode")?;
+        let kwargs = PyDict::new(py);
+        kwargs.set_item("name", "episode")?;
+        let index = pd.getattr("Index")?.call((episode,), Some(&kwargs))?;
+        let kwargs = PyDict::new(py);
+        kwargs.set_item("index", index)?;
+        pd.getattr("DataFrame")?.call((data,), Some(&kwargs))
+    }
+
+    /// Rebuild labels from the bytes of `__reduce__` (pickling).
+    #[staticmethod]
+    fn _from_state(
+        py: Python<'_>,
+        state: (Vec<i64>, Vec<f32>, [Vec<i64>; 4], Vec<String>),
+    ) -> PyResult<Self> {
+        let (episode, fstar, [onset, closure_end, settle_start, settle_end], reason) = state;
+        let reason = reason
+            .iter()
+            .map(|r| {
+                Reason::ALL
+                    .into_iter()
+                    .find(|x| x.as_str() == r)
+                    .ok_or_else(|| Error::invalid("reason", "one of FSTAR_REASONS", r))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let n = episode.len();
+        if [
+            fstar.len(),
+            onset.len(),
+            closure_end.len(),
+            settle_start.len(),
+            settle_end.len(),
+            reason.len(),
+        ]
+        .iter()
+        .any(|&k| k != n)
+        {
+            return Err(
+                Error::invalid("state", format!("{n} entries per field"), "other lengths").into(),
+            );
+        }
+        let l = labels::FstarLabels {
+            episode,
+            fstar,
+            onset,
+            closure_end,
+            settle_start,
+            settle_end,
+            reason,
+        };
+        Self::wrap(py, l)
+    }
+
+    #[allow(clippy::type_complexity)]
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(
+        Bound<'py, PyAny>,
+        ((Vec<i64>, Vec<f32>, [Vec<i64>; 4], Vec<&'static str>),),
+    )> {
+        let me = slf.get();
+        let l = &me.labels;
+        let ctor = slf.get_type().getattr("_from_state")?;
+        let idx = [
+            l.onset.clone(),
+            l.closure_end.clone(),
+            l.settle_start.clone(),
+            l.settle_end.clone(),
+        ];
+        Ok((
+            ctor,
+            ((l.episode.clone(), l.fstar.clone(), idx, me.reason()),),
+        ))
+    }
+}
+
+/// F* labels per episode (SPEC section 3), as an `FstarLabels`.
 #[pyfunction]
 #[pyo3(signature = (fz, gripper, episode_index, *, success=None, contact=None,
     contact_threshold=None, stable_tol=None, stable_frames=None, settle_delay=None,
@@ -120,7 +314,7 @@ fn extract_fstar<'py>(
     stable_frames: Option<&Bound<'py, PyAny>>,
     settle_delay: Option<&Bound<'py, PyAny>>,
     min_frames: Option<&Bound<'py, PyAny>>,
-) -> PyResult<LabelArrays<'py>> {
+) -> PyResult<FstarLabels> {
     let mut params = FstarParams::default();
     if let Some(v) = contact_threshold {
         params.contact_threshold = threshold_param(v, "contact_threshold")?;
@@ -157,18 +351,7 @@ fn extract_fstar<'py>(
         };
         labels::extract_fstar(&fz_s, &g_s, &id_s, success, contact.as_deref(), &params)
     })?;
-    let eligible = result.eligible();
-    let reason = PyList::new(py, result.reason.iter().map(|r| r.as_str()))?;
-    Ok((
-        result.episode.into_pyarray(py),
-        result.fstar.into_pyarray(py),
-        eligible.into_pyarray(py),
-        result.onset.into_pyarray(py),
-        result.closure_end.into_pyarray(py),
-        result.settle_start.into_pyarray(py),
-        result.settle_end.into_pyarray(py),
-        reason,
-    ))
+    FstarLabels::wrap(py, result)
 }
 
 /// The pre-contact mask (SPEC section 3): frames strictly before their episode's
@@ -198,6 +381,9 @@ fn precontact_mask<'py>(
 }
 
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    let reasons = Reason::ALL.map(Reason::as_str);
+    m.add("FSTAR_REASONS", PyTuple::new(m.py(), reasons)?)?;
+    m.add_class::<FstarLabels>()?;
     m.add_function(wrap_pyfunction!(extract_fstar, m)?)?;
     m.add_function(wrap_pyfunction!(precontact_mask, m)?)?;
     Ok(())
