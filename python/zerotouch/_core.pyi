@@ -11,6 +11,7 @@ import numpy.typing as npt
 __version__: str
 
 # --- labels ---
+FSTAR_REASONS: tuple[str, ...]
 def extract_fstar(
     fz: npt.ArrayLike,
     gripper: npt.ArrayLike,
@@ -23,16 +24,37 @@ def extract_fstar(
     stable_frames: int | None = None,
     settle_delay: int | None = None,
     min_frames: int | None = None,
-) -> tuple[
-    npt.NDArray[np.int64],
-    npt.NDArray[np.float32],
-    npt.NDArray[np.bool_],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.int64],
-    list[str],
-]: ...
+) -> FstarLabels: ...
+
+@final
+class FstarLabels:
+    """Per-episode F* labels (SPEC section 3), episodes in ascending id order."""
+
+    @property
+    def episode(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def fstar(self) -> npt.NDArray[np.float32]: ...
+    @property
+    def eligible(self) -> npt.NDArray[np.bool_]: ...
+    @property
+    def onset(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def closure_end(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def settle_start(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def settle_end(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def reason(self) -> list[str]: ...
+    def __len__(self) -> int: ...
+    def per_frame(self, episode_index: npt.ArrayLike) -> npt.NDArray[np.float32]: ...
+    def to_dict(self) -> dict[str, Any]: ...
+    def to_pandas(self) -> Any: ...
+    @staticmethod
+    def _from_state(
+        state: tuple[list[int], list[float], list[list[int]], list[str]],
+    ) -> FstarLabels: ...
+    def __reduce__(self) -> tuple[Any, tuple[Any]]: ...
 def precontact_mask(
     fz: npt.ArrayLike,
     episode_index: npt.ArrayLike,
@@ -58,14 +80,14 @@ def fstar_table(
     *,
     eligible: Any = None,
     fz: Any = None,
-    contact_threshold: float = 0.2,
+    contact_threshold: float | None = None,
 ) -> dict[str, Any]: ...
 def reduction_percent(baseline: float, value: float) -> float: ...
 
 @final
 class MetricsState:
     def __new__(
-        cls, *, deformation_scale: Any = None, contact_threshold: float = 0.2
+        cls, *, deformation_scale: Any = None, contact_threshold: float | None = None
     ) -> MetricsState: ...
     def update(
         self,
@@ -80,6 +102,7 @@ class MetricsState:
         fstar_reference: Any = None,
         eligible: Any = None,
         fz: Any = None,
+        frame_index: Any = None,
     ) -> None: ...
     def merge(self, other: MetricsState) -> None: ...
     def compute(self) -> dict[str, Any]: ...
