@@ -22,11 +22,10 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+from zerotouch._core import VARIANTS
 from zerotouch.datasets import load_lerobot
 from zerotouch.datasets.generator import GeneratorConfig, episode_specs, generate_dataset
 from zerotouch.training import TrainConfig, _episode_mae, predict_torch, prepare, train
-
-VARIANTS = ("full", "tactile_map", "attention_film", "pooled_rgb", "state_only")
 
 
 def main() -> int:

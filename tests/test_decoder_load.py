@@ -427,3 +427,103 @@ def test_predictions_do_not_depend_on_the_other_samples(decoder: zerotouch.Conta
     # Scaling gravity does not change anything (it is normalised).
     scaled = decoder.predict(visual, gripper, gravity * 9.81)
     np.testing.assert_allclose(scaled.wrench, whole.wrench, rtol=1e-5, atol=1e-5)
+
+
+# ------------------------------------------------- boundary (config, norms) ---
+
+
+def test_variant_lists_come_from_the_core_in_spec_order() -> None:
+    from zerotouch import _core
+
+    assert _core.VARIANTS == tuple(VARIANTS)
+    assert _core.ATTENTION_VARIANTS == ("attention_film", "tactile_map", "full")
+    assert _core.DENSE_VARIANTS == ("tactile_map", "full")
+
+
+def test_validate_decoder_config_fills_defaults_and_is_strict() -> None:
+    from zerotouch import _core
+
+    full = _core.validate_decoder_config({"variant": "pooled_rgb", "dim": 64})
+    spec_defaults = make_config("pooled_rgb", visual_dim=384, dim=64, depth=4, heads=8, mlp_ratio=4,
+                                state_hidden=128, latent_dim=256, grid=[18, 24])
+    assert full == spec_defaults
+    cases = [
+        ({"bogus": 1}, "bogus", "unknown key"),
+        ({"mlp_ratio": 2.5}, "mlp_ratio", "2.5"),
+        ({"mlp_ratio": 4.0}, "mlp_ratio", "4.0"),
+        ({"dim": True}, "dim", "true"),
+        ({"grid": [3, 0]}, "grid", "[3, 0]"),
+        ({"heads": 2**70}, "heads", str(2**70)),
+        ({"version": 2}, "version", "2"),
+    ]
+    for config, key, found in cases:
+        with pytest.raises(zerotouch.InvalidInputError) as info:
+            _core.validate_decoder_config(config)
+        assert str(info.value).startswith(f"{key}: expected"), str(info.value)
+        assert found in str(info.value), str(info.value)
+    with pytest.raises(zerotouch.InvalidInputError, match="^latent_dim: .*missing"):
+        config = make_config()
+        del config["latent_dim"]
+        _core.validate_decoder_config(config, complete=True)
+    with pytest.raises(zerotouch.InvalidInputError, match="^config"):
+        _core.validate_decoder_config([("dim", 8)])  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(("key", "value"), [("extra_key", 1), ("mlp_ratio", 2.0), ("mlp_ratio", 1.5)])
+def test_loader_rejects_unknown_keys_and_float_mlp_ratio(tmp_path: pathlib.Path, key: str, value: Any) -> None:
+    config = make_config(**{key: value})
+    message = load_error(save(tmp_path / "x.safetensors", random_tensors(make_config()), config))
+    assert f"zerotouch_config.{key}" in message
+
+
+@pytest.mark.parametrize("name", ["norm.state_std", "norm.wrench_std", "norm.fstar_std", "norm.deform_scale"])
+@pytest.mark.parametrize("value", [0.0, -2.0])
+def test_loader_rejects_non_positive_std(tmp_path: pathlib.Path, name: str, value: float) -> None:
+    config = make_config()
+    tensors = random_tensors(config)
+    tensors[name][-1] = value
+    message = load_error(save(tmp_path / "x.safetensors", tensors, config))
+    assert name in message and "> 0" in message, message
+
+
+def test_normalization_returns_the_checkpoint_statistics(tmp_path: pathlib.Path) -> None:
+    config = make_config(state_dim=2)
+    tensors = random_tensors(config, seed=3)
+    decoder = zerotouch.ContactDecoder.load(save(tmp_path / "x.safetensors", tensors, config))
+    norm = decoder.normalization
+    names = ["state_mean", "state_std", "wrench_mean", "wrench_std", "fstar_mean", "fstar_std", "deform_scale"]
+    assert list(norm) == names
+    for name in names:
+        assert norm[name].dtype == np.float32
+        np.testing.assert_array_equal(norm[name], tensors[f"norm.{name}"])
+
+
+@pytest.mark.parametrize("bad", [-1, 0, 1025, 2**64, True, 2.0, "2"])
+def test_bad_num_threads_is_invalid_input(tmp_path: pathlib.Path, bad: Any) -> None:
+    with pytest.raises(zerotouch.InvalidInputError, match="^num_threads: expected"):
+        zerotouch.ContactDecoder.load(checkpoint(tmp_path), num_threads=bad)
+    assert zerotouch.ContactDecoder.load(checkpoint(tmp_path), num_threads=np.int64(2)).num_threads == 2
+
+
+def test_huge_gravity_gives_the_unit_direction_prediction(decoder: zerotouch.ContactDecoder) -> None:
+    visual, gripper, gravity = inputs(decoder.config, batch=2)
+    want = decoder.predict(visual, gripper, gravity)
+    unit = gravity / np.linalg.norm(gravity.astype(np.float64), axis=1, keepdims=True)
+    for scale in (1e20, 1e30 / np.abs(unit).max()):
+        got = decoder.predict(visual, gripper, (unit * scale).astype(np.float32))
+        np.testing.assert_allclose(got.wrench, want.wrench, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(got.fstar, want.fstar, rtol=1e-5, atol=1e-5)
+
+
+def test_huge_finite_visual_raises_instead_of_non_finite_outputs(decoder: zerotouch.ContactDecoder) -> None:
+    visual, gripper, gravity = inputs(decoder.config, batch=2)
+    visual[1] = 3e38  # finite, but its projection overflows float32
+    with pytest.raises(zerotouch.InvalidInputError, match="^visual: .*sample 1"):
+        decoder.predict(visual, gripper, gravity)
+
+
+def test_prediction_is_frozen_and_typed(decoder: zerotouch.ContactDecoder) -> None:
+    out = decoder.predict(*inputs(decoder.config))
+    with pytest.raises(AttributeError):
+        out.wrench = np.zeros((2, 6), np.float32)  # type: ignore[misc]
+    assert out.wrench.dtype == np.float32 and out.wrench.shape == (2, 6)

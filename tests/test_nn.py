@@ -139,6 +139,29 @@ def test_config_from_dict_requires_every_key() -> None:
         DecoderConfig.from_dict(d)
 
 
+@pytest.mark.parametrize(
+    ("edit", "field"),
+    [({"extra": 1}, "extra"), ({"mlp_ratio": 4.0}, "mlp_ratio"), ({"mlp_ratio": 2.5}, "mlp_ratio")],
+)
+def test_config_from_dict_uses_the_core_rule(edit: dict, field: str) -> None:
+    # One rule (zerotouch._core.validate_decoder_config), the same as the Rust
+    # loader's: unknown keys and float mlp_ratio values are rejected.
+    d = DecoderConfig().to_dict()
+    d.update(edit)
+    with pytest.raises(zerotouch.InvalidInputError, match=f"^{field}: expected"):
+        DecoderConfig.from_dict(d)
+    with pytest.raises(zerotouch.InvalidInputError, match=f"^{field}: expected"):
+        zerotouch._core.validate_decoder_config(d)
+
+
+def test_nn_variant_lists_are_the_core_lists() -> None:
+    import zerotouch.nn as ztnn
+
+    assert ztnn.VARIANTS is zerotouch._core.VARIANTS
+    assert ztnn.ATTENTION_VARIANTS is zerotouch._core.ATTENTION_VARIANTS
+    assert ztnn.DENSE_VARIANTS is zerotouch._core.DENSE_VARIANTS
+
+
 # --------------------------------------------------------------------- tensor table
 @pytest.mark.parametrize("variant", VARIANTS)
 @pytest.mark.parametrize("sizes", ["default", "small"])

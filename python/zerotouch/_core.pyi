@@ -94,6 +94,12 @@ class MetricsState:
 
 # --- decoder ---
 
+VARIANTS: tuple[str, ...]
+ATTENTION_VARIANTS: tuple[str, ...]
+DENSE_VARIANTS: tuple[str, ...]
+
+def validate_decoder_config(config: dict[str, Any], *, complete: bool = False) -> dict[str, Any]: ...
+
 
 @final
 class Prediction:
@@ -120,6 +126,8 @@ class ContactDecoder:
     def load(path: str | os.PathLike[str], *, num_threads: int | None = None) -> ContactDecoder: ...
     @property
     def config(self) -> dict[str, Any]: ...
+    @property
+    def normalization(self) -> dict[str, npt.NDArray[np.float32]]: ...
     @property
     def variant(self) -> str: ...
     @property

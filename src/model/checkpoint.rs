@@ -214,6 +214,11 @@ impl<'c, 'data> VarBuilder<'c, 'data> {
         }
     }
 
+    /// The full name of this view (`blocks.0`).
+    pub fn name(&self) -> String {
+        self.prefix.clone()
+    }
+
     /// The tensor `prefix.name`, checked against `shape`.
     pub fn get(&self, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
         self.checkpoint.get(&self.pp(name).prefix, shape)

@@ -1,5 +1,13 @@
 //! The decoder's architecture configuration (SPEC section 1), as stored in the
 //! checkpoint's `zerotouch_config` metadata.
+//!
+//! The config is deserialized with serde into [`Config`] and then checked by
+//! [`Config::validate`]: the one place the rules live. The Python side
+//! (`zerotouch.nn.DecoderConfig`) calls the same code through
+//! `zerotouch._core.validate_decoder_config`.
+//!
+//! The rules are strict: unknown keys are rejected, integer fields must be JSON
+//! integers (a float `mlp_ratio`, even `4.0`, is an error), sizes are bounded.
 
 use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
@@ -12,6 +20,29 @@ pub const FORMAT: &str = "zerotouch-decoder";
 pub const VERSION: u64 = 1;
 /// The safetensors metadata key holding the JSON config.
 pub const METADATA_KEY: &str = "zerotouch_config";
+/// Every key of a stored config, in SPEC order.
+pub const KEYS: [&str; 13] = [
+    "format",
+    "version",
+    "variant",
+    "visual_dim",
+    "state_dim",
+    "dim",
+    "depth",
+    "heads",
+    "mlp_ratio",
+    "state_hidden",
+    "latent_dim",
+    "grid",
+    "layer_norm_eps",
+];
+/// The architecture keys (every key but `format` and `version`).
+pub const ARCHITECTURE_KEYS: &[&str] = KEYS.split_at(2).1;
+/// Upper bound of every width (`visual_dim`, `dim`, ...): far above any real
+/// model, low enough that products of two sizes cannot overflow.
+pub const MAX_WIDTH: usize = 1 << 16;
+/// Upper bound of `depth`, `heads`, `mlp_ratio` and each grid side.
+pub const MAX_COUNT: usize = 4096;
 
 /// The five ablation variants of the paper.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -30,7 +61,7 @@ pub enum Variant {
 }
 
 impl Variant {
-    /// All variants, in the order of the paper's ablation table.
+    /// All variants, in the order of the paper's ablation table (SPEC order).
     pub const ALL: [Variant; 5] = [
         Variant::StateOnly,
         Variant::PooledRgb,
@@ -74,19 +105,31 @@ impl Variant {
     }
 }
 
+/// The constant `format` field: deserializes only from `"zerotouch-decoder"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum Format {
+    #[default]
+    #[serde(rename = "zerotouch-decoder")]
+    ZeroTouchDecoder,
+}
+
 /// Architecture hyper-parameters (SPEC section 1). `Config::default()` is the
 /// default new model: variant full, DINOv2 ViT-S/14 tokens (384), dim 256, depth 4,
 /// heads 8, grid 18 x 24.
+///
+/// Serializes to (and deserializes from) the JSON object of SPEC section 1.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct Config {
+    pub format: Format,
+    pub version: u64,
     pub variant: Variant,
     pub visual_dim: usize,
     pub state_dim: usize,
     pub dim: usize,
     pub depth: usize,
     pub heads: usize,
-    pub mlp_ratio: f64,
+    pub mlp_ratio: usize,
     pub state_hidden: usize,
     pub latent_dim: usize,
     pub grid: [usize; 2],
@@ -96,13 +139,15 @@ pub struct Config {
 impl Default for Config {
     fn default() -> Self {
         Config {
+            format: Format::ZeroTouchDecoder,
+            version: VERSION,
             variant: Variant::Full,
             visual_dim: 384,
             state_dim: 1,
             dim: 256,
             depth: 4,
             heads: 8,
-            mlp_ratio: 4.0,
+            mlp_ratio: 4,
             state_hidden: 128,
             latent_dim: 256,
             grid: [18, 24],
@@ -124,32 +169,27 @@ fn describe(value: &Value) -> String {
     }
 }
 
-fn field<'a>(obj: &'a Map<String, Value>, key: &str) -> Result<&'a Value> {
-    obj.get(key)
-        .ok_or_else(|| bad(key, "a value", "missing key"))
-}
-
-fn positive_int(obj: &Map<String, Value>, key: &str) -> Result<usize> {
-    let value = field(obj, key)?;
-    match value.as_u64() {
-        Some(v) if (1..=(1 << 24)).contains(&v) => Ok(v as usize),
-        _ => Err(bad(key, "a positive integer", describe(value))),
-    }
-}
-
-fn positive_number(obj: &Map<String, Value>, key: &str) -> Result<f64> {
-    let value = field(obj, key)?;
-    match value.as_f64() {
-        Some(v) if v.is_finite() && v > 0.0 => Ok(v),
-        _ => Err(bad(key, "a positive finite number", describe(value))),
+/// What a key holds, for error messages.
+fn expected_for(key: &str) -> String {
+    match key {
+        "format" => format!("\"{FORMAT}\""),
+        "version" => VERSION.to_string(),
+        "variant" => {
+            let names: Vec<_> = Variant::ALL.iter().map(|v| v.name()).collect();
+            format!("one of {}", names.join(", "))
+        }
+        "grid" => "[gh, gw] of positive integers".into(),
+        "layer_norm_eps" => "a positive finite number".into(),
+        "depth" => "a non-negative integer".into(),
+        _ => "a positive integer".into(),
     }
 }
 
 impl Config {
-    /// Parse and check the JSON object stored under `zerotouch_config`.
+    /// Parse and check the JSON text stored under `zerotouch_config`.
     ///
-    /// Every SPEC key is required; unknown keys are ignored (room for optional
-    /// extensions). Errors name the key as `zerotouch_config.<key>`.
+    /// Every SPEC key is required in a checkpoint. Errors name the key as
+    /// `zerotouch_config.<key>`.
     pub fn from_json(text: &str) -> Result<Config> {
         let value: Value = serde_json::from_str(text).map_err(|e| {
             Error::checkpoint(
@@ -165,73 +205,90 @@ impl Config {
                 describe(&value),
             ));
         };
-        let format = field(&obj, "format")?;
-        if format.as_str() != Some(FORMAT) {
-            return Err(bad("format", format!("\"{FORMAT}\""), describe(format)));
+        Config::from_object(obj, &KEYS)
+    }
+
+    /// Deserialize and validate a config object. The keys in `required` must be
+    /// present; other missing keys take the defaults of a new model (SPEC
+    /// section 1).
+    pub fn from_object(obj: Map<String, Value>, required: &[&str]) -> Result<Config> {
+        if let Some(key) = required.iter().find(|k| !obj.contains_key(**k)) {
+            return Err(bad(key, expected_for(key), "missing key"));
         }
-        let version = field(&obj, "version")?;
-        if version.as_u64() != Some(VERSION) {
-            return Err(bad("version", VERSION, describe(version)));
+        if let Some(key) = obj.keys().find(|k| !KEYS.contains(&k.as_str())) {
+            return Err(bad(
+                key,
+                format!("one of the config keys {}", KEYS.join(", ")),
+                "an unknown key",
+            ));
         }
-        let variant_value = field(&obj, "variant")?;
-        let variant = variant_value
-            .as_str()
-            .and_then(Variant::from_name)
-            .ok_or_else(|| {
-                let names: Vec<_> = Variant::ALL.iter().map(|v| v.name()).collect();
-                bad(
-                    "variant",
-                    format!("one of {}", names.join(", ")),
-                    describe(variant_value),
-                )
-            })?;
-        let grid_value = field(&obj, "grid")?;
-        let grid = match grid_value.as_array().map(|a| a.as_slice()) {
-            Some([h, w]) => match (h.as_u64(), w.as_u64()) {
-                (Some(h), Some(w)) if (1..=4096).contains(&h) && (1..=4096).contains(&w) => {
-                    [h as usize, w as usize]
-                }
-                _ => {
-                    return Err(bad(
-                        "grid",
-                        "[gh, gw] of positive integers",
-                        describe(grid_value),
-                    ))
-                }
-            },
-            _ => {
-                return Err(bad(
-                    "grid",
-                    "[gh, gw] of positive integers",
-                    describe(grid_value),
-                ))
-            }
-        };
-        let config = Config {
-            variant,
-            visual_dim: positive_int(&obj, "visual_dim")?,
-            state_dim: positive_int(&obj, "state_dim")?,
-            dim: positive_int(&obj, "dim")?,
-            depth: {
-                let value = field(&obj, "depth")?;
-                match value.as_u64() {
-                    Some(v) if v <= 4096 => v as usize,
-                    _ => return Err(bad("depth", "a non-negative integer", describe(value))),
-                }
-            },
-            heads: positive_int(&obj, "heads")?,
-            mlp_ratio: positive_number(&obj, "mlp_ratio")?,
-            state_hidden: positive_int(&obj, "state_hidden")?,
-            latent_dim: positive_int(&obj, "latent_dim")?,
-            grid,
-            layer_norm_eps: positive_number(&obj, "layer_norm_eps")?,
-        };
+        // serde names neither the key nor the value in a type error, so on
+        // failure find the offending key by deserializing each on its own.
+        let config = serde_json::from_value::<Config>(Value::Object(obj.clone())).map_err(|e| {
+            obj.iter()
+                .find(|(k, v)| {
+                    let one = Map::from_iter([((*k).clone(), (*v).clone())]);
+                    serde_json::from_value::<Config>(Value::Object(one)).is_err()
+                })
+                .map(|(k, v)| bad(k, expected_for(k), describe(v)))
+                .unwrap_or_else(|| Error::checkpoint(METADATA_KEY, "a config object", e))
+        })?;
         config.validate()?;
         Ok(config)
     }
 
-    /// Check the hyper-parameters are consistent with each other.
+    /// Check every value's range and the hyper-parameters' consistency.
     pub fn validate(&self) -> Result<()> {
+        if self.version != VERSION {
+            return Err(bad("version", VERSION, self.version));
+        }
+        let widths = [
+            ("visual_dim", self.visual_dim),
+            ("state_dim", self.state_dim),
+            ("dim", self.dim),
+            ("state_hidden", self.state_hidden),
+            ("latent_dim", self.latent_dim),
+        ];
+        for (key, value) in widths {
+            if !(1..=MAX_WIDTH).contains(&value) {
+                return Err(bad(
+                    key,
+                    format!("a positive integer <= {MAX_WIDTH}"),
+                    value,
+                ));
+            }
+        }
+        for (key, value) in [("heads", self.heads), ("mlp_ratio", self.mlp_ratio)] {
+            if !(1..=MAX_COUNT).contains(&value) {
+                return Err(bad(
+                    key,
+                    format!("a positive integer <= {MAX_COUNT}"),
+                    value,
+                ));
+            }
+        }
+        if self.depth > MAX_COUNT {
+            return Err(bad(
+                "depth",
+                format!("a non-negative integer <= {MAX_COUNT}"),
+                self.depth,
+            ));
+        }
+        if self.grid.iter().any(|g| !(1..=MAX_COUNT).contains(g)) {
+            return Err(bad(
+                "grid",
+                format!("[gh, gw] of positive integers <= {MAX_COUNT}"),
+                format!("[{}, {}]", self.grid[0], self.grid[1]),
+            ));
+        }
+        let eps = self.layer_norm_eps;
+        if !(eps.is_finite() && eps > 0.0) {
+            return Err(bad(
+                "layer_norm_eps",
+                "a positive finite number",
+                format!("{eps:?}"),
+            ));
+        }
         let v = self.variant;
         if v.has_attention() {
             if self.depth == 0 {
@@ -242,14 +299,6 @@ impl Config {
                     "heads",
                     format!("a divisor of dim = {}", self.dim),
                     self.heads,
-                ));
-            }
-            let hidden = self.mlp_ratio * self.dim as f64;
-            if hidden.fract() != 0.0 || hidden < 1.0 {
-                return Err(bad(
-                    "mlp_ratio",
-                    format!("mlp_ratio * dim (dim = {}) a positive integer", self.dim),
-                    self.mlp_ratio,
                 ));
             }
         }
@@ -265,7 +314,7 @@ impl Config {
 
     /// `mlp_ratio * dim`, the MLP hidden width.
     pub fn mlp_hidden(&self) -> usize {
-        (self.mlp_ratio * self.dim as f64).round() as usize
+        self.mlp_ratio * self.dim
     }
 
     /// Number of tactile cells `gh * gw`.
@@ -276,11 +325,6 @@ impl Config {
     /// Number of decoder tokens: the cells plus the wrench token (full).
     pub fn tokens(&self) -> usize {
         self.cells() + usize::from(self.variant.has_wrench_token())
-    }
-
-    /// Width of each attention head.
-    pub fn head_dim(&self) -> usize {
-        self.dim / self.heads
     }
 
     /// Input width of the latent layer (`U` in SPEC section 1).
@@ -294,25 +338,76 @@ impl Config {
 
     /// The JSON object stored in a checkpoint (all SPEC keys).
     pub fn to_json(&self) -> Value {
-        let ratio = if self.mlp_ratio.fract() == 0.0 {
-            Value::from(self.mlp_ratio as u64)
-        } else {
-            Value::from(self.mlp_ratio)
-        };
-        serde_json::json!({
-            "format": FORMAT,
-            "version": VERSION,
-            "variant": self.variant.name(),
-            "visual_dim": self.visual_dim,
-            "state_dim": self.state_dim,
-            "dim": self.dim,
-            "depth": self.depth,
-            "heads": self.heads,
-            "mlp_ratio": ratio,
-            "state_hidden": self.state_hidden,
-            "latent_dim": self.latent_dim,
-            "grid": self.grid,
-            "layer_norm_eps": self.layer_norm_eps,
-        })
+        serde_json::to_value(self).expect("a config serializes")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn object(json: Value) -> Map<String, Value> {
+        match json {
+            Value::Object(m) => m,
+            _ => unreachable!(),
+        }
+    }
+
+    fn key_of(result: Result<Config>) -> String {
+        match result {
+            Err(Error::Checkpoint { key, .. }) => key,
+            other => panic!("expected a checkpoint error, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn defaults_fill_missing_keys_and_round_trip() {
+        let c = Config::from_object(Map::new(), &[]).unwrap();
+        assert_eq!(c, Config::default());
+        let json = c.to_json();
+        assert_eq!(json["mlp_ratio"], serde_json::json!(4));
+        assert_eq!(json["format"], serde_json::json!(FORMAT));
+        assert_eq!(Config::from_json(&json.to_string()).unwrap(), c);
+        let keys: Vec<_> = json.as_object().unwrap().keys().cloned().collect();
+        let mut want: Vec<_> = KEYS.iter().map(|k| k.to_string()).collect();
+        want.sort();
+        let mut keys = keys;
+        keys.sort();
+        assert_eq!(keys, want);
+    }
+
+    #[test]
+    fn unknown_keys_and_float_ratios_are_rejected() {
+        let mut json = Config::default().to_json();
+        json["extra"] = 1.into();
+        assert_eq!(
+            key_of(Config::from_object(object(json), &[])),
+            "zerotouch_config.extra"
+        );
+        for ratio in [serde_json::json!(4.0), serde_json::json!(2.5)] {
+            let mut json = Config::default().to_json();
+            json["mlp_ratio"] = ratio;
+            assert_eq!(
+                key_of(Config::from_json(&json.to_string())),
+                "zerotouch_config.mlp_ratio"
+            );
+        }
+    }
+
+    #[test]
+    fn sizes_are_bounded() {
+        for (key, value) in [
+            ("dim", serde_json::json!(1u64 << 40)),
+            ("heads", serde_json::json!(5000)),
+            ("grid", serde_json::json!([1, 1 << 20])),
+            ("depth", serde_json::json!(100_000)),
+        ] {
+            let mut json = Config::default().to_json();
+            json[key] = value;
+            assert_eq!(
+                key_of(Config::from_json(&json.to_string())),
+                format!("zerotouch_config.{key}")
+            );
+        }
     }
 }

@@ -4,7 +4,7 @@ use super::checkpoint::VarBuilder;
 use super::config::{Config, Variant};
 use super::layers::{attention_rows, gelu_inplace, sigmoid, LayerNorm, Linear, Strided};
 use super::workspace::{none, sized, Exec, Workspace};
-use crate::error::Result;
+use crate::error::{Error, Result};
 
 fn linear(vb: &VarBuilder<'_, '_>, outputs: usize, inputs: usize) -> Result<Linear> {
     let weight = vb.get("weight", &[outputs, inputs])?;
@@ -29,6 +29,33 @@ pub struct Normalization {
     pub fstar_mean: f32,
     pub fstar_std: f32,
     pub deform_scale: Vec<f32>,
+}
+
+impl Normalization {
+    /// Read `norm.*`; every std and scale must be > 0 (finiteness is checked by
+    /// the loader), or every output would be NaN or infinite.
+    fn load(vb: &VarBuilder<'_, '_>, state_dim: usize) -> Result<Normalization> {
+        let positive = |name: &str, len: usize| -> Result<Vec<f32>> {
+            let values = vb.get(name, &[len])?;
+            match values.iter().position(|v| *v <= 0.0) {
+                None => Ok(values),
+                Some(i) => Err(Error::checkpoint(
+                    &vb.pp(name).name(),
+                    "values > 0 (a standard deviation or scale)",
+                    format!("{} at flat index {i}", values[i]),
+                )),
+            }
+        };
+        Ok(Normalization {
+            state_mean: vb.get("state_mean", &[state_dim])?,
+            state_std: positive("state_std", state_dim)?,
+            wrench_mean: vb.get("wrench_mean", &[6])?,
+            wrench_std: positive("wrench_std", 6)?,
+            fstar_mean: vb.get("fstar_mean", &[1])?[0],
+            fstar_std: positive("fstar_std", 1)?[0],
+            deform_scale: positive("deform_scale", 3)?,
+        })
+    }
 }
 
 /// One pre-LN decoder block: self-attention, cross-attention to the visual
@@ -206,6 +233,15 @@ impl Block {
     }
 }
 
+/// The Euclidean norm of a 3-vector, in f64 (a float32 sum of squares overflows
+/// for components above ~1.8e19 and underflows below ~1e-19).
+pub fn norm3(v: &[f32]) -> f64 {
+    v.iter()
+        .map(|&x| f64::from(x) * f64::from(x))
+        .sum::<f64>()
+        .sqrt()
+}
+
 /// `out = mean over the `width`-wide rows of `rows``.
 fn mean_rows(rows: &[f32], width: usize, out: &mut [f32]) {
     out.fill(0.0);
@@ -282,16 +318,7 @@ impl Model {
     pub fn load(vb: &VarBuilder<'_, '_>, config: &Config) -> Result<Model> {
         let c = config;
         let (s, h, d, dz) = (c.state_dim, c.state_hidden, c.dim, c.latent_dim);
-        let norm_vb = vb.pp("norm");
-        let norm = Normalization {
-            state_mean: norm_vb.get("state_mean", &[s])?,
-            state_std: norm_vb.get("state_std", &[s])?,
-            wrench_mean: norm_vb.get("wrench_mean", &[6])?,
-            wrench_std: norm_vb.get("wrench_std", &[6])?,
-            fstar_mean: norm_vb.get("fstar_mean", &[1])?[0],
-            fstar_std: norm_vb.get("fstar_std", &[1])?[0],
-            deform_scale: norm_vb.get("deform_scale", &[3])?,
-        };
+        let norm = Normalization::load(&vb.pp("norm"), s)?;
         let state_fc0 = linear(&vb.pp("state_mlp.0"), h, s + 3)?;
         let state_fc2 = linear(&vb.pp("state_mlp.2"), h, h)?;
         let vis_proj = match c.variant {
@@ -333,13 +360,13 @@ impl Model {
         let (d, sd) = (c.dim, c.state_dim);
 
         // s = GELU(Lin_state_mlp.2(GELU(Lin_state_mlp.0([(gripper - mean) / std, g]))))
-        let norm = gravity.iter().map(|v| v * v).sum::<f32>().sqrt();
+        let norm = norm3(gravity);
         let state_in = sized(&mut ws.state_in, sd + 3);
         for i in 0..sd {
             state_in[i] = (gripper[i] - self.norm.state_mean[i]) / self.norm.state_std[i];
         }
         for i in 0..3 {
-            state_in[sd + i] = gravity[i] / norm;
+            state_in[sd + i] = (f64::from(gravity[i]) / norm) as f32;
         }
         let s1 = sized(&mut ws.state_hidden, c.state_hidden);
         self.state_fc0.forward(state_in, 1, s1, false);

@@ -99,6 +99,11 @@ impl ContactDecoder {
         &self.model.config
     }
 
+    /// The training-set normalisation statistics (`norm.*`).
+    pub fn normalization(&self) -> &forward::Normalization {
+        &self.model.norm
+    }
+
     /// The decoder's thread count.
     pub fn num_threads(&self) -> usize {
         self.num_threads
@@ -151,7 +156,7 @@ impl ContactDecoder {
         check_finite("gripper", gripper)?;
         check_finite("gravity", gravity)?;
         for (i, g) in gravity.chunks_exact(3).enumerate() {
-            let norm = g.iter().map(|v| v * v).sum::<f32>().sqrt();
+            let norm = forward::norm3(g);
             if norm < 1e-6 {
                 return Err(Error::invalid(
                     "gravity",
@@ -160,7 +165,61 @@ impl ContactDecoder {
                 ));
             }
         }
-        Ok(self.run(visual, b, n, gripper, gravity, return_attention))
+        let out = self.run(visual, b, n, gripper, gravity, return_attention);
+        self.check_outputs(&out, visual, gripper)?;
+        Ok(out)
+    }
+
+    /// Finite but huge inputs can overflow float32 inside the forward pass: raise
+    /// rather than return non-finite outputs, naming the input (visual or
+    /// gripper, whichever is larger in that sample after normalisation; gravity
+    /// is normalised to unit length and cannot overflow).
+    fn check_outputs(&self, out: &Prediction, visual: &[f32], gripper: &[f32]) -> Result<()> {
+        let c = &self.model.config;
+        let b = out.fstar.len();
+        let outputs: [(&str, Option<&[f32]>); 6] = [
+            ("wrench", out.wrench.as_slice()),
+            ("fstar", out.fstar.as_slice()),
+            ("latent", out.latent.as_slice()),
+            (
+                "deformation",
+                out.deformation.as_ref().and_then(|a| a.as_slice()),
+            ),
+            ("contact", out.contact.as_ref().and_then(|a| a.as_slice())),
+            (
+                "attention",
+                out.attention.as_ref().and_then(|a| a.as_slice()),
+            ),
+        ];
+        for (what, values) in outputs {
+            let Some(values) = values else { continue };
+            let Some(flat) = values.iter().position(|v| !v.is_finite()) else {
+                continue;
+            };
+            let i = flat / (values.len() / b);
+            let max_abs = |x: &[f32]| x.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            let n = visual.len() / b;
+            let s = c.state_dim;
+            let v_max = max_abs(&visual[i * n..(i + 1) * n]);
+            let g_max = gripper[i * s..(i + 1) * s]
+                .iter()
+                .zip(&self.model.norm.state_mean)
+                .zip(&self.model.norm.state_std)
+                .fold(0.0f32, |m, ((g, mean), std)| {
+                    m.max(((g - mean) / std).abs())
+                });
+            let (name, value) = if c.variant == Variant::StateOnly || g_max > v_max {
+                ("gripper", g_max)
+            } else {
+                ("visual", v_max)
+            };
+            return Err(Error::invalid(
+                name,
+                "values small enough for finite float32 outputs",
+                format!("max |{name}| = {value:e} in sample {i}, which gives a non-finite {what}"),
+            ));
+        }
+        Ok(())
     }
 
     fn run(

@@ -435,11 +435,12 @@ fn small_config(variant: Variant) -> Config {
         dim: 12,
         depth: 2,
         heads: 3,
-        mlp_ratio: 2.0,
+        mlp_ratio: 2,
         state_hidden: 5,
         latent_dim: 9,
         grid: [3, 4],
         layer_norm_eps: 1e-5,
+        ..Config::default()
     }
 }
 
@@ -528,11 +529,12 @@ fn odd_sizes_match_the_reference() {
             dim: 30,
             depth: 3,
             heads: 5,
-            mlp_ratio: 1.5,
+            mlp_ratio: 3,
             state_hidden: 6,
             latent_dim: 17,
             grid: [5, 9],
             layer_norm_eps: 1e-6,
+            ..Config::default()
         };
         for (batch, threads) in [(1, 2), (3, 2), (4, 1), (2, 3)] {
             check_against_reference(&c, batch, 37, threads, 99);
@@ -733,6 +735,86 @@ fn predict_validates_inputs() {
         name(d.predict(bad.view(), grip.view(), grav.view(), false)),
         "visual"
     );
+}
+
+#[test]
+fn loader_rejects_non_positive_std_and_scale() {
+    let (c, t) = good();
+    for name in [
+        "norm.state_std",
+        "norm.wrench_std",
+        "norm.fstar_std",
+        "norm.deform_scale",
+    ] {
+        for value in [0.0, -1.0] {
+            let mut t = t.clone();
+            let last = t.get_mut(name).unwrap().1.len() - 1;
+            t.get_mut(name).unwrap().1[last] = value;
+            let (key, expected, _) =
+                checkpoint_error(&to_bytes(&t, Some(&config_json(&c)), Dtype::F32));
+            assert_eq!(key, name);
+            assert!(expected.contains("> 0"), "{expected}");
+        }
+    }
+    // Means may be zero or negative.
+    let mut t2 = t.clone();
+    t2.get_mut("norm.wrench_mean").unwrap().1[0] = -5.0;
+    assert!(ContactDecoder::from_bytes(
+        &to_bytes(&t2, Some(&config_json(&c)), Dtype::F32),
+        Some(1)
+    )
+    .is_ok());
+}
+
+#[test]
+fn huge_gravity_is_normalised_without_overflow() {
+    // |g| = 1e20 * |(0, 0, -1)| overflows a float32 sum of squares; the
+    // prediction must equal the one for the unit vector.
+    let (c, t) = good();
+    let d = ContactDecoder::from_bytes(&to_bytes(&t, Some(&config_json(&c)), Dtype::F32), Some(1))
+        .unwrap();
+    let vis = Array3::from_shape_fn((1, 4, 7), |(_, i, j)| ((i * 7 + j) as f32 * 0.37).sin());
+    let grip = Array2::from_elem((1, 2), 0.3f32);
+    let unit = Array2::from_shape_vec((1, 3), vec![0.6f32, 0.0, -0.8]).unwrap();
+    let want = d
+        .predict(vis.view(), grip.view(), unit.view(), false)
+        .unwrap();
+    for scale in [1e20f32, 3e38, 1e-5] {
+        let g = unit.mapv(|v| v * scale);
+        let got = d.predict(vis.view(), grip.view(), g.view(), false).unwrap();
+        for (a, b) in got.wrench.iter().zip(want.wrench.iter()) {
+            assert!(
+                (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                "scale {scale}: {a} vs {b}"
+            );
+        }
+        assert!((got.fstar[0] - want.fstar[0]).abs() <= 1e-5 * (1.0 + want.fstar[0].abs()));
+    }
+}
+
+#[test]
+fn huge_finite_inputs_raise_instead_of_non_finite_outputs() {
+    let (c, t) = good();
+    let d = ContactDecoder::from_bytes(&to_bytes(&t, Some(&config_json(&c)), Dtype::F32), Some(1))
+        .unwrap();
+    let grip = Array2::from_elem((2, 2), 0.3f32);
+    let grav = Array2::from_shape_vec((2, 3), vec![0.0f32, 0.0, -1.0, 0.0, 0.0, -1.0]).unwrap();
+    let mut vis = Array3::from_elem((2, 4, 7), 0.1f32);
+    vis[[1, 0, 0]] = 3e38;
+    match d.predict(vis.view(), grip.view(), grav.view(), false) {
+        Err(Error::InvalidArgument { name, found, .. }) => {
+            assert_eq!(name, "visual");
+            assert!(found.contains("sample 1"), "{found}");
+        }
+        other => panic!("expected an error naming visual, got {other:?}"),
+    }
+    let vis = Array3::from_elem((2, 4, 7), 0.1f32);
+    let mut grip = grip;
+    grip[[0, 1]] = 3e38;
+    match d.predict(vis.view(), grip.view(), grav.view(), false) {
+        Err(Error::InvalidArgument { name, .. }) => assert_eq!(name, "gripper"),
+        other => panic!("expected an error naming gripper, got {other:?}"),
+    }
 }
 
 proptest! {

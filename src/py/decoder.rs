@@ -3,13 +3,15 @@
 use std::path::PathBuf;
 
 use ndarray::{Axis, Ix2, Ix3};
-use numpy::{IntoPyArray, PyUntypedArrayMethods};
+use numpy::{IntoPyArray, PyArray1, PyArrayDyn, PyUntypedArrayMethods};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList};
+use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
+use serde_json::{Map, Value};
 
 use super::convert::{detach, f32_array};
 use crate::error::Error;
-use crate::model::{ContactDecoder as Decoder, Prediction as Outputs};
+use crate::model::config::{Config, ARCHITECTURE_KEYS, METADATA_KEY};
+use crate::model::{ContactDecoder as Decoder, Prediction as Outputs, Variant};
 
 /// The FiLM-conditioned cross-attention ContactDecoder (Rust inference).
 ///
@@ -35,18 +37,18 @@ pub(crate) struct PyContactDecoder {
 ///         heads, or None unless ``return_attention=True`` (attention variants).
 #[pyclass(frozen, get_all, module = "zerotouch._core", name = "Prediction")]
 pub(crate) struct PyPrediction {
-    deformation: Py<PyAny>,
-    contact: Py<PyAny>,
-    wrench: Py<PyAny>,
-    fstar: Py<PyAny>,
-    latent: Py<PyAny>,
-    attention: Py<PyAny>,
+    deformation: Option<Py<PyArrayDyn<f32>>>,
+    contact: Option<Py<PyArrayDyn<f32>>>,
+    wrench: Py<PyArrayDyn<f32>>,
+    fstar: Py<PyArrayDyn<f32>>,
+    latent: Py<PyArrayDyn<f32>>,
+    attention: Option<Py<PyArrayDyn<f32>>>,
 }
 
-fn shape_text(obj: &Py<PyAny>, py: Python<'_>) -> String {
-    match obj.bind(py).cast::<numpy::PyUntypedArray>() {
-        Ok(a) => format!("{:?}", a.shape()),
-        Err(_) => "None".into(),
+fn shape_text(array: Option<&Py<PyArrayDyn<f32>>>, py: Python<'_>) -> String {
+    match array {
+        Some(a) => format!("{:?}", a.bind(py).shape()),
+        None => "None".into(),
     }
 }
 
@@ -55,42 +57,29 @@ impl PyPrediction {
     fn __repr__(&self, py: Python<'_>) -> String {
         format!(
             "Prediction(deformation={}, contact={}, wrench={}, fstar={}, latent={}, attention={})",
-            shape_text(&self.deformation, py),
-            shape_text(&self.contact, py),
-            shape_text(&self.wrench, py),
-            shape_text(&self.fstar, py),
-            shape_text(&self.latent, py),
-            shape_text(&self.attention, py),
+            shape_text(self.deformation.as_ref(), py),
+            shape_text(self.contact.as_ref(), py),
+            shape_text(Some(&self.wrench), py),
+            shape_text(Some(&self.fstar), py),
+            shape_text(Some(&self.latent), py),
+            shape_text(self.attention.as_ref(), py),
         )
     }
 }
 
 impl PyPrediction {
     fn new(py: Python<'_>, out: Outputs, unbatched: bool) -> PyPrediction {
-        macro_rules! arr {
-            ($a:expr) => {
-                if unbatched {
-                    $a.remove_axis(Axis(0)).into_pyarray(py).into_any().unbind()
-                } else {
-                    $a.into_pyarray(py).into_any().unbind()
-                }
-            };
-        }
-        macro_rules! opt {
-            ($a:expr) => {
-                match $a {
-                    Some(a) => arr!(a),
-                    None => py.None(),
-                }
-            };
-        }
+        let array = |a: ndarray::ArrayD<f32>| -> Py<PyArrayDyn<f32>> {
+            let a = if unbatched { a.remove_axis(Axis(0)) } else { a };
+            a.into_pyarray(py).unbind()
+        };
         PyPrediction {
-            deformation: opt!(out.deformation),
-            contact: opt!(out.contact),
-            wrench: arr!(out.wrench),
-            fstar: arr!(out.fstar),
-            latent: arr!(out.latent),
-            attention: opt!(out.attention),
+            deformation: out.deformation.map(|a| array(a.into_dyn())),
+            contact: out.contact.map(|a| array(a.into_dyn())),
+            wrench: array(out.wrench.into_dyn()),
+            fstar: array(out.fstar.into_dyn()),
+            latent: array(out.latent.into_dyn()),
+            attention: out.attention.map(|a| array(a.into_dyn())),
         }
     }
 }
@@ -116,33 +105,47 @@ impl PyContactDecoder {
     ///         the tensor or config key and the expected versus found value.
     #[staticmethod]
     #[pyo3(signature = (path, *, num_threads = None))]
-    fn load(py: Python<'_>, path: PathBuf, num_threads: Option<usize>) -> PyResult<Self> {
+    fn load(
+        py: Python<'_>,
+        path: &Bound<'_, PyAny>,
+        num_threads: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Self> {
+        let path: PathBuf = path
+            .extract()
+            .map_err(|_| Error::invalid("path", "a str or os.PathLike", type_of(path)))?;
+        let num_threads = num_threads
+            .filter(|n| !n.is_none())
+            .map(|n| thread_count(n))
+            .transpose()?;
         let inner = detach(py, || Decoder::load(&path, num_threads))?;
         Ok(PyContactDecoder { inner })
     }
 
     /// The architecture configuration (the SPEC keys of ``zerotouch_config``).
     #[getter]
-    fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+    fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        to_py(py, &self.inner.config().to_json())
+    }
+
+    /// The training-set normalization statistics (``norm.*`` tensors) as float32
+    /// arrays: state_mean, state_std (S,), wrench_mean, wrench_std (6,),
+    /// fstar_mean, fstar_std (1,), deform_scale (3,).
+    #[getter]
+    fn normalization<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let norm = self.inner.normalization();
         let dict = PyDict::new(py);
-        let c = self.inner.config();
-        dict.set_item("format", crate::model::config::FORMAT)?;
-        dict.set_item("version", crate::model::config::VERSION)?;
-        dict.set_item("variant", c.variant.name())?;
-        dict.set_item("visual_dim", c.visual_dim)?;
-        dict.set_item("state_dim", c.state_dim)?;
-        dict.set_item("dim", c.dim)?;
-        dict.set_item("depth", c.depth)?;
-        dict.set_item("heads", c.heads)?;
-        if c.mlp_ratio.fract() == 0.0 {
-            dict.set_item("mlp_ratio", c.mlp_ratio as u64)?;
-        } else {
-            dict.set_item("mlp_ratio", c.mlp_ratio)?;
+        let entries: [(&str, &[f32]); 7] = [
+            ("state_mean", &norm.state_mean),
+            ("state_std", &norm.state_std),
+            ("wrench_mean", &norm.wrench_mean),
+            ("wrench_std", &norm.wrench_std),
+            ("fstar_mean", std::slice::from_ref(&norm.fstar_mean)),
+            ("fstar_std", std::slice::from_ref(&norm.fstar_std)),
+            ("deform_scale", &norm.deform_scale),
+        ];
+        for (name, values) in entries {
+            dict.set_item(name, PyArray1::from_slice(py, values))?;
         }
-        dict.set_item("state_hidden", c.state_hidden)?;
-        dict.set_item("latent_dim", c.latent_dim)?;
-        dict.set_item("grid", PyList::new(py, c.grid)?)?;
-        dict.set_item("layer_norm_eps", c.layer_norm_eps)?;
         Ok(dict)
     }
 
@@ -243,9 +246,169 @@ impl PyContactDecoder {
     }
 }
 
-/// Add the decoder classes to the extension module.
+fn type_of(obj: &Bound<'_, PyAny>) -> String {
+    obj.get_type()
+        .name()
+        .map(|n| n.to_string())
+        .unwrap_or_else(|_| "an unknown object".into())
+}
+
+/// A thread count: an integer (anything with `__index__`, not a bool) in 1..=1024.
+fn thread_count(obj: &Bound<'_, PyAny>) -> PyResult<usize> {
+    let expected = "an integer between 1 and 1024, or None";
+    if obj.is_instance_of::<PyBool>() {
+        return Err(Error::invalid("num_threads", expected, "bool").into());
+    }
+    match obj.extract::<i64>() {
+        Ok(n) if (1..=1024).contains(&n) => Ok(n as usize),
+        Ok(n) => Err(Error::invalid("num_threads", expected, n).into()),
+        Err(_) if obj.is_instance_of::<PyInt>() => {
+            Err(Error::invalid("num_threads", expected, obj.to_string()).into())
+        }
+        Err(_) => Err(Error::invalid("num_threads", expected, type_of(obj)).into()),
+    }
+}
+
+/// A JSON value as Python objects (dict, list, int, float, str, bool, None).
+fn to_py<'py>(py: Python<'py>, value: &Value) -> PyResult<Bound<'py, PyAny>> {
+    Ok(match value {
+        Value::Null => py.None().into_bound(py),
+        Value::Bool(b) => PyBool::new(py, *b).to_owned().into_any(),
+        Value::Number(n) => match (n.as_u64(), n.as_i64()) {
+            (Some(u), _) => u.into_pyobject(py)?.into_any(),
+            (None, Some(i)) => i.into_pyobject(py)?.into_any(),
+            _ => PyFloat::new(py, n.as_f64().unwrap_or(f64::NAN)).into_any(),
+        },
+        Value::String(s) => PyString::new(py, s).into_any(),
+        Value::Array(items) => {
+            let list = PyList::empty(py);
+            for item in items {
+                list.append(to_py(py, item)?)?;
+            }
+            list.into_any()
+        }
+        Value::Object(map) => {
+            let dict = PyDict::new(py);
+            for (k, v) in map {
+                dict.set_item(k, to_py(py, v)?)?;
+            }
+            dict.into_any()
+        }
+    })
+}
+
+/// A Python config value as JSON: dict (str keys), list/tuple, int, float, str,
+/// bool, None. Anything else is an error naming `path`.
+fn from_py(obj: &Bound<'_, PyAny>, path: &str) -> PyResult<Value> {
+    let unsupported =
+        || -> PyErr { Error::invalid(path, "a JSON-like value", type_of(obj)).into() };
+    if obj.is_none() {
+        Ok(Value::Null)
+    } else if let Ok(b) = obj.cast::<PyBool>() {
+        Ok(Value::Bool(b.is_true()))
+    } else if obj.is_instance_of::<PyInt>() {
+        match (obj.extract::<u64>(), obj.extract::<i64>()) {
+            (Ok(u), _) => Ok(Value::from(u)),
+            (_, Ok(i)) => Ok(Value::from(i)),
+            _ => Err(Error::invalid(path, "an integer within 64 bits", obj.to_string()).into()),
+        }
+    } else if let Ok(f) = obj.cast::<PyFloat>() {
+        // Non-finite floats have no JSON form: keep the key's own error.
+        Ok(serde_json::Number::from_f64(f.value())
+            .map(Value::Number)
+            .unwrap_or_else(|| Value::String(f.value().to_string())))
+    } else if let Ok(s) = obj.cast::<PyString>() {
+        Ok(Value::String(s.to_str()?.to_owned()))
+    } else if obj.is_instance_of::<PyList>() || obj.is_instance_of::<PyTuple>() {
+        let mut items = Vec::new();
+        for (i, item) in obj.try_iter()?.enumerate() {
+            items.push(from_py(&item?, &format!("{path}[{i}]"))?);
+        }
+        Ok(Value::Array(items))
+    } else if let Ok(dict) = obj.cast::<PyDict>() {
+        let mut map = Map::new();
+        for (k, v) in dict.iter() {
+            let key: String = k
+                .extract()
+                .map_err(|_| Error::invalid(path, "str keys", type_of(&k)))?;
+            let value = from_py(&v, &key)?;
+            map.insert(key, value);
+        }
+        Ok(Value::Object(map))
+    } else {
+        Err(unsupported())
+    }
+}
+
+/// Validate a decoder config (the keys of SPEC section 1's ``zerotouch_config``)
+/// with the same rules as the checkpoint loader.
+///
+/// Args:
+///     config: a dict of config keys. Unknown keys are an error; integer keys
+///         must be ints (a float ``mlp_ratio`` such as 2.5 or 4.0 is an error);
+///         missing keys take the defaults of a new model.
+///     complete: require every architecture key (all but ``format`` and
+///         ``version``), as a stored config must have.
+///
+/// Returns:
+///     The full config, defaults filled, as the checkpoint stores it.
+///
+/// Raises:
+///     InvalidInputError: a key is unknown, missing (``complete``), of the wrong
+///         type or out of range; the message names the key, expected and found.
+#[pyfunction]
+#[pyo3(signature = (config, *, complete = false))]
+fn validate_decoder_config<'py>(
+    py: Python<'py>,
+    config: &Bound<'py, PyAny>,
+    complete: bool,
+) -> PyResult<Bound<'py, PyAny>> {
+    if !config.is_instance_of::<PyDict>() {
+        return Err(Error::invalid("config", "a dict", type_of(config)).into());
+    }
+    let Value::Object(obj) = from_py(config, "config")? else {
+        unreachable!("a dict converts to an object")
+    };
+    let required = if complete { ARCHITECTURE_KEYS } else { &[] };
+    let parsed = Config::from_object(obj, required).map_err(|e| match e {
+        Error::Checkpoint {
+            key,
+            expected,
+            found,
+        } => {
+            let prefix = format!("{METADATA_KEY}.");
+            let name = key.strip_prefix(&prefix).unwrap_or(&key);
+            Error::invalid(name, expected, found)
+        }
+        other => other,
+    })?;
+    to_py(py, &parsed.to_json())
+}
+
+/// Add the decoder classes, the variant lists and the config validation to the
+/// extension module.
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyContactDecoder>()?;
     m.add_class::<PyPrediction>()?;
+    m.add_function(wrap_pyfunction!(validate_decoder_config, m)?)?;
+    let names = |keep: fn(Variant) -> bool| -> Vec<&'static str> {
+        Variant::ALL
+            .into_iter()
+            .filter(|v| keep(*v))
+            .map(Variant::name)
+            .collect()
+    };
+    // `setattr`, not `add`: the constants stay out of `__all__`, like the
+    // module's other names the stub lists.
+    let py = m.py();
+    m.setattr("VARIANTS", PyTuple::new(py, names(|_| true))?)?;
+    m.setattr(
+        "ATTENTION_VARIANTS",
+        PyTuple::new(py, names(Variant::has_attention))?,
+    )?;
+    m.setattr(
+        "DENSE_VARIANTS",
+        PyTuple::new(py, names(Variant::has_dense_head))?,
+    )?;
     Ok(())
 }

@@ -15,10 +15,12 @@ import json
 from pathlib import Path
 from typing import Any
 
+from zerotouch._core import VARIANTS
+
 __all__ = ["default_checkpoint_path", "bundled_training_summary", "BUNDLED_VARIANTS"]
 
-BUNDLED_VARIANTS = ("full", "tactile_map", "attention_film", "pooled_rgb", "state_only")
-"""Variants shipped with the package."""
+BUNDLED_VARIANTS: tuple[str, ...] = VARIANTS
+"""Variants shipped with the package: all five, in SPEC order (``zerotouch._core.VARIANTS``)."""
 
 _DIR = Path(__file__).resolve().parent
 

@@ -2,34 +2,21 @@
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
+from zerotouch._core import ATTENTION_VARIANTS, DENSE_VARIANTS, VARIANTS, validate_decoder_config
 from zerotouch.errors import InvalidInputError
 
 __all__ = ["DecoderConfig", "VARIANTS", "ATTENTION_VARIANTS", "DENSE_VARIANTS"]
 
-#: The five ablation variants of the paper, from the weakest to the complete model.
-VARIANTS = ("state_only", "pooled_rgb", "attention_film", "tactile_map", "full")
-#: Variants with the FiLM-conditioned cross-attention decoder.
-ATTENTION_VARIANTS = ("attention_film", "tactile_map", "full")
-#: Variants with the dense tactile head (deformation + contact).
-DENSE_VARIANTS = ("tactile_map", "full")
+# VARIANTS: the five ablation variants of the paper in SPEC order, from the weakest
+# to the complete model; ATTENTION_VARIANTS have the FiLM-conditioned
+# cross-attention decoder; DENSE_VARIANTS the dense tactile head. All three come
+# from the Rust core (one source).
 
 CHECKPOINT_FORMAT = "zerotouch-decoder"
 CHECKPOINT_VERSION = 1
-
-_INT_FIELDS = (
-    "visual_dim",
-    "state_dim",
-    "dim",
-    "depth",
-    "heads",
-    "mlp_ratio",
-    "state_hidden",
-    "latent_dim",
-)
 
 
 @dataclass(frozen=True)
@@ -66,37 +53,13 @@ class DecoderConfig:
     layer_norm_eps: float = 1e-5
 
     def __post_init__(self) -> None:
-        if self.variant not in VARIANTS:
-            raise InvalidInputError(
-                f"variant: expected one of {', '.join(VARIANTS)}, found {self.variant!r}"
-            )
-        for name in _INT_FIELDS:
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise InvalidInputError(f"{name}: expected an integer >= 1, found {value!r}")
-        grid = self.grid
-        if (
-            not isinstance(grid, (tuple, list))
-            or len(grid) != 2
-            or any(isinstance(g, bool) or not isinstance(g, int) or g < 1 for g in grid)
-        ):
-            raise InvalidInputError(f"grid: expected two integers >= 1, found {grid!r}")
-        object.__setattr__(self, "grid", (int(grid[0]), int(grid[1])))
-        if self.dim % self.heads != 0:
-            raise InvalidInputError(
-                f"heads: expected a divisor of dim={self.dim}, found {self.heads}"
-            )
-        if self.variant in DENSE_VARIANTS and self.dim % 2 != 0:
-            raise InvalidInputError(
-                f"dim: expected an even width for variant {self.variant!r} "
-                f"(the dense head is dim/2 wide), found {self.dim}"
-            )
-        eps = self.layer_norm_eps
-        if isinstance(eps, bool) or not isinstance(eps, (int, float)) or not (
-            math.isfinite(eps) and eps > 0
-        ):
-            raise InvalidInputError(f"layer_norm_eps: expected a finite value > 0, found {eps!r}")
-        object.__setattr__(self, "layer_norm_eps", float(eps))
+        # The rules live once, in the Rust core (the checkpoint loader's rules).
+        checked = validate_decoder_config(self._fields())
+        object.__setattr__(self, "grid", (int(checked["grid"][0]), int(checked["grid"][1])))
+        object.__setattr__(self, "layer_norm_eps", float(checked["layer_norm_eps"]))
+
+    def _fields(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
 
     @property
     def num_cells(self) -> int:
@@ -126,11 +89,8 @@ class DecoderConfig:
             ``grid`` as a two-element list.
         """
         out: dict[str, Any] = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION}
-        out["variant"] = self.variant
-        for name in _INT_FIELDS:
-            out[name] = getattr(self, name)
+        out.update(self._fields())
         out["grid"] = [self.grid[0], self.grid[1]]
-        out["layer_norm_eps"] = self.layer_norm_eps
         return out
 
     @classmethod
@@ -138,8 +98,9 @@ class DecoderConfig:
         """Build a config from a checkpoint config object.
 
         ``format`` and ``version`` are checked when present; every architecture key
-        is required (a checkpoint must describe its model completely). Integral
-        floats (``4.0``) are accepted for integer fields.
+        is required (a checkpoint must describe its model completely). The rules
+        are :func:`zerotouch._core.validate_decoder_config`'s: unknown keys and
+        non-integer values of integer keys (``4.0`` included) are errors.
 
         Args:
             data: the parsed ``zerotouch_config`` JSON object.
@@ -154,33 +115,6 @@ class DecoderConfig:
             raise InvalidInputError(
                 f"config: expected a JSON object, found {type(data).__name__}"
             )
-        if "format" in data and data["format"] != CHECKPOINT_FORMAT:
-            raise InvalidInputError(
-                f"format: expected {CHECKPOINT_FORMAT!r}, found {data['format']!r}"
-            )
-        if "version" in data and data["version"] != CHECKPOINT_VERSION:
-            raise InvalidInputError(
-                f"version: expected {CHECKPOINT_VERSION}, found {data['version']!r}"
-            )
-        known = {"format", "version", "variant", "grid", "layer_norm_eps", *_INT_FIELDS}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise InvalidInputError(f"config: unexpected key(s) {unknown}")
-        kwargs: dict[str, Any] = {}
-        for name in ("variant", "grid", "layer_norm_eps", *_INT_FIELDS):
-            if name not in data:
-                raise InvalidInputError(f"{name}: expected a config key, found it missing")
-            kwargs[name] = data[name]
-        for name in _INT_FIELDS:
-            kwargs[name] = _as_int(name, kwargs[name])
-        grid = kwargs["grid"]
-        if isinstance(grid, (list, tuple)):
-            kwargs["grid"] = tuple(_as_int("grid", g) for g in grid)
-        return cls(**kwargs)
-
-
-def _as_int(name: str, value: Any) -> Any:
-    """Integral floats become ints; anything else is left for validation to reject."""
-    if isinstance(value, float) and value.is_integer():
-        return int(value)
-    return value
+        checked = validate_decoder_config(data, complete=True)
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in checked.items() if k in names})
