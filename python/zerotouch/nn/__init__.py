@@ -16,7 +16,7 @@ except ImportError as exc:  # pragma: no cover - exercised in a subprocess test
         'zerotouch.nn needs PyTorch: pip install "zerotouch[torch]"'
     ) from exc
 
-from zerotouch.nn.checkpoint import export, from_checkpoint, read_config
+from zerotouch.nn.checkpoint import export, read_config
 from zerotouch.nn.config import ATTENTION_VARIANTS, DENSE_VARIANTS, VARIANTS, DecoderConfig
 from zerotouch.nn.losses import (
     LossWeights,
@@ -27,7 +27,7 @@ from zerotouch.nn.losses import (
     fstar_mask,
     wrench_loss,
 )
-from zerotouch.nn.model import DecoderOutput, ZeroTouchDecoder
+from zerotouch.nn.model import DecoderOutput, ZeroTouchDecoder, from_checkpoint
 from zerotouch.nn.stats import NormalizationStats, compute_normalization
 
 __all__ = [

@@ -1,18 +1,25 @@
-"""Write and read the SPEC section 1 safetensors checkpoint from PyTorch."""
+"""Write and read the SPEC section 1 safetensors checkpoint from PyTorch.
+
+This module knows the file format only; :mod:`zerotouch.nn.model` builds the
+module from what it reads (``from_checkpoint``), so the import goes one way.
+"""
 
 from __future__ import annotations
 
 import json
 import os
 from os import PathLike
+from typing import TYPE_CHECKING
 
 import torch
 
 from zerotouch.errors import CheckpointError, CheckpointNotFoundError, InvalidInputError
 from zerotouch.nn.config import DecoderConfig
-from zerotouch.nn.model import ZeroTouchDecoder
 
-__all__ = ["export", "from_checkpoint", "read_config", "CONFIG_KEY"]
+if TYPE_CHECKING:
+    from zerotouch.nn.model import ZeroTouchDecoder
+
+__all__ = ["export", "read_config", "read_tensors", "CONFIG_KEY"]
 
 #: The safetensors metadata key holding the config JSON.
 CONFIG_KEY = "zerotouch_config"
@@ -98,28 +105,28 @@ def _parse_config(metadata: dict[str, str]) -> DecoderConfig:
         raise CheckpointError(str(exc)) from exc
 
 
-def from_checkpoint(path: str | PathLike[str]) -> ZeroTouchDecoder:
-    """Load a SPEC checkpoint into a new :class:`ZeroTouchDecoder`, strictly.
+def read_tensors(
+    path: str | PathLike[str], config: DecoderConfig, expected: dict[str, tuple[int, ...]]
+) -> dict[str, torch.Tensor]:
+    """Read every tensor of a checkpoint, strictly, as float32.
 
-    F16/BF16 tensors are widened to float32. Every tensor of the variant must be
+    F16/BF16 tensors are widened to float32. Every tensor in ``expected`` must be
     present with its exact shape, nothing else may be, and every value is finite.
 
     Args:
         path: a ``.safetensors`` checkpoint.
+        config: its config (for messages).
+        expected: tensor name -> shape (the model's ``state_dict`` table).
 
     Returns:
-        The decoder (training mode, float32, CPU), ready for fine-tuning or export.
+        The tensors by name.
 
     Raises:
-        zerotouch.CheckpointNotFoundError: the file does not exist.
         zerotouch.CheckpointError: anything wrong with the file; the message names
-            the tensor or config key and gives expected versus found.
+            the tensor and gives expected versus found.
     """
     from safetensors import safe_open
 
-    config = read_config(path)
-    model = ZeroTouchDecoder(config)
-    expected = {name: tuple(t.shape) for name, t in model.state_dict().items()}
     loaded: dict[str, torch.Tensor] = {}
     try:
         with safe_open(os.fspath(path), framework="pt") as f:
@@ -148,5 +155,4 @@ def from_checkpoint(path: str | PathLike[str]) -> ZeroTouchDecoder:
         raise
     except Exception as exc:
         raise CheckpointError(f"{os.fspath(path)}: corrupt safetensors file ({exc})") from exc
-    model.load_state_dict(loaded, strict=True)
-    return model
+    return loaded

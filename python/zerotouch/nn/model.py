@@ -11,6 +11,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from zerotouch.errors import InvalidInputError
+from zerotouch.nn import checkpoint
 from zerotouch.nn.config import DecoderConfig
 
 if TYPE_CHECKING:
@@ -18,7 +19,7 @@ if TYPE_CHECKING:
 
     from zerotouch.nn.stats import NormalizationStats
 
-__all__ = ["ZeroTouchDecoder", "DecoderOutput"]
+__all__ = ["ZeroTouchDecoder", "DecoderOutput", "from_checkpoint"]
 
 
 @dataclass
@@ -54,21 +55,25 @@ class DecoderOutput:
 
 
 def multi_head_attention(
-    q: Tensor, k: Tensor, v: Tensor, heads: int
-) -> tuple[Tensor, Tensor]:
+    q: Tensor, k: Tensor, v: Tensor, heads: int, *, need_weights: bool = False
+) -> tuple[Tensor, Tensor | None]:
     """Scaled dot-product attention with ``heads`` heads and no mask.
 
     Head ``h`` owns columns ``h*dh .. (h+1)*dh - 1`` of ``q``, ``k`` and ``v``
-    (``dh = D / heads``) and the heads are concatenated back in order.
+    (``dh = D / heads``) and the heads are concatenated back in order. Without
+    ``need_weights`` this is one fused ``F.scaled_dot_product_attention`` call;
+    with it, the exact softmax formula, so the weights can be returned.
 
     Args:
         q: (B, T, D) queries.
         k: (B, N, D) keys.
         v: (B, N, D) values.
         heads: number of heads.
+        need_weights: also return the attention weights.
 
     Returns:
-        ``(out, weights)``: (B, T, D) attended values and (B, heads, T, N) weights.
+        ``(out, weights)``: (B, T, D) attended values and (B, heads, T, N)
+        weights (None unless ``need_weights``).
     """
     b, t, d = q.shape
     n = k.shape[1]
@@ -76,9 +81,13 @@ def multi_head_attention(
     qh = q.reshape(b, t, heads, dh).transpose(1, 2)
     kh = k.reshape(b, n, heads, dh).transpose(1, 2)
     vh = v.reshape(b, n, heads, dh).transpose(1, 2)
-    weights = torch.softmax(qh @ kh.transpose(-1, -2) / math.sqrt(dh), dim=-1)
-    out = (weights @ vh).transpose(1, 2).reshape(b, t, d)
-    return out, weights
+    if need_weights:
+        weights = torch.softmax((qh @ kh.transpose(-1, -2)) * (1.0 / math.sqrt(dh)), dim=-1)
+        out = weights @ vh
+    else:
+        weights = None
+        out = F.scaled_dot_product_attention(qh, kh, vh)
+    return out.transpose(1, 2).reshape(b, t, d), weights
 
 
 class SelfAttention(nn.Module):
@@ -98,7 +107,8 @@ class SelfAttention(nn.Module):
 
 
 class CrossAttention(nn.Module):
-    """Cross-attention from the decoder tokens to the (FiLM-modulated) visual memory."""
+    """Cross-attention from the decoder tokens to the (FiLM-modulated) visual memory,
+    with a fused ``kv`` projection of the memory."""
 
     def __init__(self, dim: int, heads: int) -> None:
         super().__init__()
@@ -107,10 +117,15 @@ class CrossAttention(nn.Module):
         self.kv = nn.Linear(dim, 2 * dim)
         self.proj = nn.Linear(dim, dim)
 
-    def forward(self, x: Tensor, memory: Tensor) -> tuple[Tensor, Tensor]:
-        """Args: x (B, T, D), memory (B, N, D). Returns: (B, T, D) and (B, h, T, N) weights."""
+    def forward(
+        self, x: Tensor, memory: Tensor, *, need_weights: bool = False
+    ) -> tuple[Tensor, Tensor | None]:
+        """Args: x (B, T, D), memory (B, N, D). Returns: (B, T, D) and the
+        (B, h, T, N) weights when ``need_weights`` (else None)."""
         k, v = self.kv(memory).chunk(2, dim=-1)
-        out, weights = multi_head_attention(self.q(x), k, v, self.heads)
+        out, weights = multi_head_attention(
+            self.q(x), k, v, self.heads, need_weights=need_weights
+        )
         return self.proj(out), weights
 
 
@@ -140,10 +155,13 @@ class Block(nn.Module):
         self.norm3 = nn.LayerNorm(d, eps=eps)
         self.mlp = Mlp(d, config.mlp_ratio * d, d)
 
-    def forward(self, x: Tensor, memory: Tensor) -> tuple[Tensor, Tensor]:
-        """Args: x (B, T, D), memory (B, N, D). Returns: new x and cross-attn weights."""
+    def forward(
+        self, x: Tensor, memory: Tensor, *, need_weights: bool = False
+    ) -> tuple[Tensor, Tensor | None]:
+        """Args: x (B, T, D), memory (B, N, D). Returns: new x and the cross-attention
+        weights (None unless ``need_weights``)."""
         x = x + self.self_attn(self.norm1(x))
-        attended, weights = self.cross_attn(self.norm2(x), memory)
+        attended, weights = self.cross_attn(self.norm2(x), memory, need_weights=need_weights)
         x = x + attended
         x = x + self.mlp(self.norm3(x))
         return x, weights
@@ -326,8 +344,9 @@ class ZeroTouchDecoder(nn.Module):
                 tokens = torch.cat([self.queries, self.wrench_token], dim=0)
             x = tokens[None].expand(b, -1, -1)
             weights = None
-            for block in self.blocks:
-                x, weights = block(x, m)
+            last = len(self.blocks) - 1
+            for i, block in enumerate(self.blocks):
+                x, weights = block(x, m, need_weights=return_attention and i == last)
             x = self.final_norm(x)
             if return_attention and weights is not None:
                 attention = weights.mean(dim=1)
@@ -392,9 +411,7 @@ class ZeroTouchDecoder(nn.Module):
             dtype: tensor dtype in the file: float32 (default, exact) or float16 /
                 bfloat16 (half the size; the loader widens them to float32).
         """
-        from zerotouch.nn.checkpoint import export
-
-        export(self, path, dtype=dtype)
+        checkpoint.export(self, path, dtype=dtype)
 
     @classmethod
     def from_checkpoint(cls, path: str | PathLike[str]) -> ZeroTouchDecoder:
@@ -406,9 +423,11 @@ class ZeroTouchDecoder(nn.Module):
         Returns:
             A decoder in training mode with the checkpoint's weights and statistics.
         """
-        from zerotouch.nn.checkpoint import from_checkpoint
-
-        return from_checkpoint(path)
+        config = checkpoint.read_config(path)
+        model = cls(config)
+        expected = {name: tuple(t.shape) for name, t in model.state_dict().items()}
+        model.load_state_dict(checkpoint.read_tensors(path, config, expected), strict=True)
+        return model
 
     def extra_repr(self) -> str:
         """The variant and sizes, for ``print(model)``."""
@@ -416,3 +435,21 @@ class ZeroTouchDecoder(nn.Module):
         return f"variant={c.variant!r}, dim={c.dim}, depth={c.depth}, heads={c.heads}"
 
 
+def from_checkpoint(path: str | PathLike[str]) -> ZeroTouchDecoder:
+    """Load a SPEC checkpoint into a new :class:`ZeroTouchDecoder`, strictly.
+
+    F16/BF16 tensors are widened to float32. Every tensor of the variant must be
+    present with its exact shape, nothing else may be, and every value is finite.
+
+    Args:
+        path: a ``.safetensors`` checkpoint.
+
+    Returns:
+        The decoder (training mode, float32, CPU), ready for fine-tuning or export.
+
+    Raises:
+        zerotouch.CheckpointNotFoundError: the file does not exist.
+        zerotouch.CheckpointError: anything wrong with the file; the message names
+            the tensor or config key and gives expected versus found.
+    """
+    return ZeroTouchDecoder.from_checkpoint(path)
