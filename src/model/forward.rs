@@ -61,6 +61,8 @@ impl Normalization {
 /// One pre-LN decoder block: self-attention, cross-attention to the visual
 /// memory, MLP.
 pub struct Block {
+    /// Attention heads of both attentions.
+    pub heads: usize,
     pub norm1: LayerNorm,
     pub norm2: LayerNorm,
     pub norm3: LayerNorm,
@@ -100,6 +102,15 @@ pub struct Model {
     pub fstar_head: Linear,
 }
 
+/// One sample's inputs: `visual` (`tokens` x Dv), `gripper` (S), `gravity` (3,
+/// non-zero).
+pub struct SampleIn<'a> {
+    pub visual: &'a [f32],
+    pub tokens: usize,
+    pub gripper: &'a [f32],
+    pub gravity: &'a [f32],
+}
+
 /// Where one sample's outputs go (empty slices for outputs not produced).
 pub struct SampleOut<'a> {
     pub deformation: &'a mut [f32],
@@ -114,6 +125,7 @@ impl Block {
     fn load(vb: &VarBuilder<'_, '_>, c: &Config) -> Result<Block> {
         let (d, r, eps) = (c.dim, c.mlp_hidden(), c.layer_norm_eps);
         Ok(Block {
+            heads: c.heads,
             norm1: layer_norm(&vb.pp("norm1"), d, eps)?,
             norm2: layer_norm(&vb.pp("norm2"), d, eps)?,
             norm3: layer_norm(&vb.pp("norm3"), d, eps)?,
@@ -128,7 +140,7 @@ impl Block {
     }
 
     /// `x += Lin_proj(MHA(split(Lin_qkv(LN_norm1(x)), [D, D, D])))`
-    fn self_attention(&self, exec: Exec, heads: usize, t: usize, ws: &mut Workspace) {
+    fn self_attention(&self, exec: Exec, t: usize, ws: &mut Workspace) {
         let d = self.qkv.inputs;
         let x = sized(&mut ws.x, t * d);
         let qkv = sized(&mut ws.qkv, t * 3 * d);
@@ -137,43 +149,50 @@ impl Block {
             &self.norm1,
             &self.qkv,
             x,
-            t,
             sized(&mut ws.h, t * d),
             qkv,
             false,
         );
         let o = sized(&mut ws.o, t * d);
         let scores = sized(&mut ws.scores, t * t);
-        let (q, k, v) = (
-            Strided {
+        let heads = Heads {
+            q: Strided {
                 data: qkv,
                 stride: 3 * d,
             },
-            Strided {
+            k: Strided {
                 data: &qkv[d..],
                 stride: 3 * d,
             },
-            Strided {
+            v: Strided {
                 data: &qkv[2 * d..],
                 stride: 3 * d,
             },
-        );
-        mha(exec, q, k, v, t, t, heads, o, scores, None);
+            keys: t,
+            heads: self.heads,
+        };
+        mha(exec, heads, t, o, scores, None);
         linear_residual(exec, &self.self_proj, o, t, x);
     }
 
     /// `q = Lin_cross_attn.q(LN_norm2(x))`
     fn cross_query(&self, exec: Exec, x: &[f32], t: usize, h: &mut [f32], q: &mut [f32]) {
-        norm_linear(exec, &self.norm2, &self.cross_q, x, t, h, q, false);
+        norm_linear(
+            exec,
+            &self.norm2,
+            &self.cross_q,
+            &x[..t * self.cross_q.inputs],
+            h,
+            q,
+            false,
+        );
     }
 
     /// `k, v = split(Lin_kv(m), [D, D]); x += Lin_proj(MHA(q, k, v))`; the
     /// head-averaged weights go to `map` when it is non-empty.
-    #[allow(clippy::too_many_arguments)]
     fn cross_attention(
         &self,
         exec: Exec,
-        heads: usize,
         t: usize,
         n: usize,
         q: &[f32],
@@ -189,28 +208,20 @@ impl Block {
         });
         let o = sized(&mut ws.o, t * d);
         let scores = sized(&mut ws.scores, t * n);
-        let (k, v) = (
-            Strided {
+        let heads = Heads {
+            q: Strided { data: q, stride: d },
+            k: Strided {
                 data: kv,
                 stride: 2 * d,
             },
-            Strided {
+            v: Strided {
                 data: &kv[d..],
                 stride: 2 * d,
             },
-        );
-        mha(
-            exec,
-            Strided { data: q, stride: d },
-            k,
-            v,
-            t,
-            n,
-            heads,
-            o,
-            scores,
-            map,
-        );
+            keys: n,
+            heads: self.heads,
+        };
+        mha(exec, heads, t, o, scores, map);
         linear_residual(exec, &self.cross_proj, o, t, sized(&mut ws.x, t * d));
     }
 
@@ -224,7 +235,6 @@ impl Block {
             &self.norm3,
             &self.fc1,
             x,
-            t,
             sized(&mut ws.h, t * d),
             hidden,
             true,
@@ -252,19 +262,18 @@ fn mean_rows(rows: &[f32], width: usize, out: &mut [f32]) {
     out.iter_mut().for_each(|a| *a /= count as f32);
 }
 
-/// `out = Lin(LN(x))`, optionally followed by GELU, over `rows` rows.
-#[allow(clippy::too_many_arguments)]
+/// `out = Lin(LN(x))`, optionally followed by GELU, over the rows of `x`.
 fn norm_linear(
     exec: Exec,
     norm: &LayerNorm,
     lin: &Linear,
     x: &[f32],
-    rows: usize,
     h: &mut [f32],
     out: &mut [f32],
     gelu: bool,
 ) {
     let d = lin.inputs;
+    let rows = x.len() / d;
     exec.rows(rows, (h, d), (out, lin.outputs), none(), |r, h, out, _| {
         norm.forward(&x[r.start * d..r.end * d], h);
         lin.forward(h, r.len(), out, false);
@@ -282,20 +291,33 @@ fn linear_residual(exec: Exec, lin: &Linear, input: &[f32], rows: usize, x: &mut
     });
 }
 
-/// Multi-head attention of `t` queries over `n` keys, split over query rows.
-#[allow(clippy::too_many_arguments)]
+/// The operands of one multi-head attention: queries, `keys` keys and values
+/// (column blocks of fused projections) and the head count.
+#[derive(Clone, Copy)]
+struct Heads<'a> {
+    q: Strided<'a>,
+    k: Strided<'a>,
+    v: Strided<'a>,
+    keys: usize,
+    heads: usize,
+}
+
+/// Multi-head attention of `t` queries, split over query rows.
 fn mha(
     exec: Exec,
-    q: Strided<'_>,
-    k: Strided<'_>,
-    v: Strided<'_>,
+    a: Heads<'_>,
     t: usize,
-    n: usize,
-    heads: usize,
     out: &mut [f32],
     scores: &mut [f32],
     map: Option<&mut [f32]>,
 ) {
+    let Heads {
+        q,
+        k,
+        v,
+        keys: n,
+        heads,
+    } = a;
     let d = out.len() / t;
     let (map, map_width) = match map {
         Some(m) => (m, n),
@@ -343,20 +365,22 @@ impl Model {
         })
     }
 
-    /// The forward pass of one sample: `visual` (N x Dv), `gripper` (S),
-    /// `gravity` (3, non-zero). Outputs are written into `out`.
-    #[allow(clippy::too_many_arguments)]
+    /// The forward pass of one sample (SPEC section 2); outputs are written into
+    /// `out`.
     pub fn forward_sample(
         &self,
         exec: Exec,
         ws: &mut Workspace,
-        visual: &[f32],
-        n: usize,
-        gripper: &[f32],
-        gravity: &[f32],
-        out: SampleOut<'_>,
+        input: &SampleIn<'_>,
+        mut out: SampleOut<'_>,
     ) {
         let c = &self.config;
+        let SampleIn {
+            visual,
+            tokens: n,
+            gripper,
+            gravity,
+        } = *input;
         let (d, sd) = (c.dim, c.state_dim);
 
         // s = GELU(Lin_state_mlp.2(GELU(Lin_state_mlp.0([(gripper - mean) / std, g]))))
@@ -377,17 +401,9 @@ impl Model {
 
         // u: the latent head's input
         match (&self.decoder, &self.vis_proj) {
-            (Some(decoder), Some(vis_proj)) => decoder.forward(
-                exec,
-                c,
-                vis_proj,
-                ws,
-                visual,
-                n,
-                out.deformation,
-                out.contact,
-                out.attention,
-            ),
+            (Some(decoder), Some(vis_proj)) => {
+                decoder.forward(exec, c, vis_proj, ws, input, &mut out)
+            }
             (None, Some(vis_proj)) => {
                 // pooled_rgb: u = [mean_N(Lin_vis_proj(visual)), s]
                 let memory = sized(&mut ws.memory, n * d);
@@ -451,7 +467,7 @@ impl AttentionDecoder {
         let mut ws = Workspace::default();
         sized(&mut ws.x, t * d).copy_from_slice(&tokens);
         let block0 = &decoder.blocks[0];
-        block0.self_attention(Exec::SEQ, c.heads, t, &mut ws);
+        block0.self_attention(Exec::SEQ, t, &mut ws);
         let mut q0 = vec![0.0; t * d];
         block0.cross_query(
             Exec::SEQ,
@@ -467,20 +483,22 @@ impl AttentionDecoder {
 
     /// The attention variants: visual memory with FiLM, `depth` blocks, the final
     /// norm, the dense head; leaves `u` (D) in `ws.pooled`.
-    #[allow(clippy::too_many_arguments)]
     fn forward(
         &self,
         exec: Exec,
         c: &Config,
         vis_proj: &Linear,
         ws: &mut Workspace,
-        visual: &[f32],
-        n: usize,
-        deformation: &mut [f32],
-        contact: &mut [f32],
-        attention: &mut [f32],
+        input: &SampleIn<'_>,
+        out: &mut SampleOut<'_>,
     ) {
-        let (d, t, g, heads) = (c.dim, c.tokens(), c.cells(), c.heads);
+        let (d, t, g) = (c.dim, c.tokens(), c.cells());
+        let (visual, n) = (input.visual, input.tokens);
+        let (deformation, contact, attention) = (
+            &mut *out.deformation,
+            &mut *out.contact,
+            &mut *out.attention,
+        );
 
         // γ, β = split(Lin_film(s), [D, D])
         let film = sized(&mut ws.film, 2 * d);
@@ -510,13 +528,13 @@ impl AttentionDecoder {
             let query: &[f32] = if i == 0 {
                 &self.q0
             } else {
-                block.self_attention(exec, heads, t, ws);
+                block.self_attention(exec, t, ws);
                 let q = sized(&mut q, t * d);
                 block.cross_query(exec, &ws.x[..t * d], t, sized(&mut ws.h, t * d), q);
                 q
             };
             let map = (i == last && !attention.is_empty()).then_some(&mut *attention);
-            block.cross_attention(exec, heads, t, n, query, ws, map);
+            block.cross_attention(exec, t, n, query, ws, map);
             block.mlp(exec, t, ws);
         }
         ws.q = q;

@@ -26,7 +26,7 @@ use ndarray::{Array1, Array2, Array3, Array4, ArrayView2, ArrayView3};
 use rayon::prelude::*;
 
 pub use config::{Config, Variant};
-use forward::{Model, SampleOut};
+use forward::{Model, SampleIn, SampleOut};
 use workspace::{Exec, WorkspacePool};
 
 use crate::error::{check_finite, Error, Result};
@@ -263,15 +263,13 @@ impl ContactDecoder {
 
         let (dv, s) = (c.visual_dim, c.state_dim);
         let forward = |exec: Exec, ws: &mut workspace::Workspace, i: usize, out: SampleOut<'_>| {
-            self.model.forward_sample(
-                exec,
-                ws,
-                &visual[i * n * dv..(i + 1) * n * dv],
-                n,
-                &gripper[i * s..(i + 1) * s],
-                &gravity[i * 3..(i + 1) * 3],
-                out,
-            )
+            let input = SampleIn {
+                visual: &visual[i * n * dv..(i + 1) * n * dv],
+                tokens: n,
+                gripper: &gripper[i * s..(i + 1) * s],
+                gravity: &gravity[i * 3..(i + 1) * 3],
+            };
+            self.model.forward_sample(exec, ws, &input, out)
         };
         // Whole rounds of `threads` samples run one sample per thread; the rest
         // (and batch 1) split each sample's rows over the threads.

@@ -27,22 +27,18 @@ pub struct Workspace {
     pub hidden: Vec<f32>,
     /// Attention logits / weights of one head (T x max(T, N)).
     pub scores: Vec<f32>,
-    /// Cross-attention weights averaged over heads (T x N).
-    pub map: Vec<f32>,
     /// Visual memory `m` (N x D).
     pub memory: Vec<f32>,
     /// Cross-attention keys and values of the memory (N x 2D).
     pub kv: Vec<f32>,
     /// Dense head output `y` (G x 4).
     pub dense: Vec<f32>,
-    /// Small per-sample vectors: state input, state features, FiLM, u, z.
+    /// Small per-sample vectors: state input, state features, FiLM, u.
     pub state_in: Vec<f32>,
     pub state_hidden: Vec<f32>,
     pub state: Vec<f32>,
     pub film: Vec<f32>,
     pub pooled: Vec<f32>,
-    pub latent: Vec<f32>,
-    pub head: Vec<f32>,
 }
 
 /// `buf[..len]`, growing `buf` if needed (never shrinking, so reuse is free).
