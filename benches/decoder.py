@@ -1,12 +1,18 @@
-"""Decoder benchmark: Rust zerotouch.ContactDecoder vs eager PyTorch vs ONNX Runtime.
+"""Decoder benchmark: Rust zerotouch.ContactDecoder vs its peers.
 
-All three run the same random-weight default model (variant "full", dim 256, depth
-4, heads 8, 18x24 queries + wrench token, N visual tokens of dim 384) with the same
-thread count T, in one run. Prints Markdown tables: median latency per batch size
-and ratios, effective GFLOPS against the machine's fp32 peak, checkpoint load time,
-and peak memory at batch 64 (each runtime in its own subprocess).
+Peers: eager PyTorch (the ``zerotouch.nn`` twin: fused projections and
+``F.scaled_dot_product_attention``), ONNX Runtime and OpenVINO (fp32 and bf16
+``INFERENCE_PRECISION_HINT``), the last two on the ONNX export of the twin. All run
+the same random-weight default model (variant "full", dim 256, depth 4, heads 8,
+18x24 queries + wrench token, N visual tokens of dim 384) with the same thread
+count T (``torch.set_num_threads``, ORT ``intra_op_num_threads``, OpenVINO
+``INFERENCE_NUM_THREADS``), in one run, the runtimes interleaved repeat by repeat
+so that load on a shared machine hits them alike. Prints Markdown tables: median
+latency per batch size and ratios, effective GFLOPS against the machine's fp32
+peak, checkpoint load time, and peak memory at batch 64 (each runtime in its own
+subprocess; ``--no-memory`` skips that part).
 
-    python benches/decoder.py [--threads T] [--tokens 256] [--repeats 30]
+    python benches/decoder.py [--threads T] [--tokens 256] [--repeats 30] [--no-memory]
 
 Build the extension in release mode first (``maturin develop --release``).
 """
@@ -28,7 +34,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-RUNTIMES = ("rust", "torch", "onnxruntime")
+RUNTIMES = ("rust", "torch", "onnxruntime", "openvino-fp32", "openvino-bf16")
 
 
 # ----------------------------------------------------------------------------- model
@@ -129,6 +135,25 @@ def load_runtime(name: str, ckpt: Path, onnx_path: Path, threads: int) -> Callab
                 return model(torch.from_numpy(v), torch.from_numpy(g), torch.from_numpy(gr))
 
         return run_torch
+    if name.startswith("openvino"):
+        import openvino as ov
+
+        core = ov.Core()
+        precision = "bf16" if name.endswith("bf16") else "f32"
+        compiled = core.compile_model(
+            core.read_model(str(onnx_path)),
+            "CPU",
+            {"INFERENCE_NUM_THREADS": threads, "INFERENCE_PRECISION_HINT": precision,
+             "NUM_STREAMS": 1, "PERFORMANCE_HINT": "LATENCY"},
+        )
+        request = compiled.create_infer_request()
+        outputs = [compiled.output(n) for n in ("deformation", "contact", "wrench", "fstar", "latent")]
+
+        def run_openvino(v: np.ndarray, g: np.ndarray, gr: np.ndarray) -> list:
+            res = request.infer({"visual": v, "gripper": g, "gravity": gr})
+            return [res[o] for o in outputs]
+
+        return run_openvino
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
@@ -256,6 +281,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--warmup", type=int, default=5)
     ap.add_argument("--memory-batch", type=int, default=64)
+    ap.add_argument("--no-memory", action="store_true", help="skip load time and memory")
     ap.add_argument("--_memory-child", dest="memory_child", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--_ckpt", dest="ckpt", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--_onnx", dest="onnx", default=None, help=argparse.SUPPRESS)
@@ -283,25 +309,38 @@ def main() -> None:
     # outputs agree (sanity: same model everywhere)
     v, g, gr = inputs(2, args.tokens, seed=3)
     ref = fns["torch"](v, g, gr).wrench.numpy()
+    errors: dict[str, float] = {}
     for r in runtimes:
         out = fns[r](v, g, gr)
-        w = out.wrench if r != "onnxruntime" else out[2]
+        w = out[2] if isinstance(out, list) else out.wrench
         w = w.numpy() if hasattr(w, "numpy") else np.asarray(w)
-        err = float(np.max(np.abs(w - ref)))
-        assert err < 1e-3, f"{r} disagrees with torch by {err}"
+        errors[r] = float(np.max(np.abs(w - ref)))
+        if not r.endswith("bf16"):
+            assert errors[r] < 1e-3, f"{r} disagrees with torch by {errors[r]}"
+    print("max |wrench - torch wrench| (N, batch 2): "
+          + ", ".join(f"{r} {e:.2g}" for r, e in errors.items()) + "\n")
 
     lat: dict[tuple[str, int], float] = {}
     for b in args.batches:
         x = inputs(b, args.tokens)
         reps = max(5, args.repeats // max(1, b // 4))
         for r in runtimes:
-            lat[(r, b)] = median_ms(fns[r], x, reps, args.warmup)
+            for _ in range(args.warmup):
+                fns[r](*x)
+        times: dict[str, list[float]] = {r: [] for r in runtimes}
+        for _ in range(reps):  # interleaved: one call of each runtime per round
+            for r in runtimes:
+                t0 = time.perf_counter()
+                fns[r](*x)
+                times[r].append(time.perf_counter() - t0)
+        for r in runtimes:
+            lat[(r, b)] = 1e3 * statistics.median(times[r])
 
     peak, formula = cpu_peak_gflops(t)
     gemm = gemm_gflops(t)
     print("| runtime | batch | median ms | ms / sample | GFLOPS | % FMA peak | % GEMM peak |"
-          " speedup vs torch | speedup vs ORT |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+          " speedup vs torch | speedup vs ORT | speedup vs OpenVINO bf16 |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for b in args.batches:
         f = flops(b, args.tokens)
         for r in runtimes:
@@ -309,11 +348,13 @@ def main() -> None:
             gf = f / (ms * 1e-3) / 1e9
             print(f"| {r} | {b} | {ms:.2f} | {ms / b:.2f} | {gf:.1f} | {100 * gf / peak:.0f}% | "
                   f"{100 * gf / gemm:.0f}% | {lat[('torch', b)] / ms:.2f}x | "
-                  f"{lat[('onnxruntime', b)] / ms:.2f}x |")
+                  f"{lat[('onnxruntime', b)] / ms:.2f}x | {lat[('openvino-bf16', b)] / ms:.2f}x |")
     print(f"\nFLOPs per sample (analytic, GEMMs): {flops(1, args.tokens) / 1e9:.2f} GFLOP. "
           f"fp32 FMA peak {peak:.0f} GFLOPS = {formula}; practical peak "
           f"(2048^3 torch GEMM, T threads) {gemm:.0f} GFLOPS.\n")
 
+    if args.no_memory:
+        return
     print("| runtime | load ms | peak RSS MiB (batch %d forward) | growth over loaded model MiB |"
           % args.memory_batch)
     print("|---|---:|---:|---:|")
@@ -326,7 +367,7 @@ def main() -> None:
         mem = json.loads(out.strip().splitlines()[-1])
         print(f"| {r} | {lt:.1f} | {mem['peak']:.0f} | {mem['peak'] - mem['base']:.0f} |")
     print("\nload: safetensors for rust/torch (torch includes module construction), "
-          ".onnx session creation for onnxruntime.")
+          ".onnx session creation for onnxruntime, read + compile for OpenVINO.")
 
 
 if __name__ == "__main__":
