@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import math
 
-import mujoco
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from zerotouch._rendering import ensure_gl_backend
 from zerotouch.sim import SIDES, WRIST_CAMERA, GraspEnv, GraspPose, ObjectSpec, get_object
+
+ensure_gl_backend()  # this module renders with mujoco.Renderer directly
+import mujoco  # noqa: E402
 
 
 def _grasped(name: str, *, squeeze: float, lift: float = 0.0) -> GraspEnv:

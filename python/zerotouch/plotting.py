@@ -7,12 +7,13 @@ imported only when a function here is called.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["plot_force_crossing", "plot_wrench", "WRENCH_COMPONENTS"]
+__all__ = ["plot_force_crossing", "plot_wrench", "WRENCH_COMPONENTS", "demo_figures"]
 
 #: Wrench component names and units, in SPEC order.
 WRENCH_COMPONENTS = (
@@ -168,3 +169,119 @@ def plot_wrench(
     if title is not None:
         fig.suptitle(title)
     return fig, axes
+
+
+# --- figures of the end-to-end demo (zerotouch demo) ---------------------------------------
+
+
+def _pca2(x: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    xc = x - x.mean(axis=0)
+    _, _, vt = np.linalg.svd(xc, full_matrices=False)
+    return xc @ vt[:2].T
+
+
+def _episode_median_latents(
+    latent: npt.NDArray[Any], episode_index: npt.NDArray[np.int64], contact: npt.NDArray[np.bool_]
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
+    ids = np.unique(episode_index)
+    rows = []
+    for e in ids:
+        m = (episode_index == e) & contact
+        if not m.any():
+            m = episode_index == e
+        rows.append(np.median(latent[m], axis=0))
+    return ids, np.asarray(rows, dtype=np.float64)
+
+
+def demo_figures(
+    fig_dir: str | Path, ds: Any, pred: Mapping[str, npt.npt.NDArray[np.float32]], ref: npt.npt.NDArray[np.float32], cross: Any,
+    split_of: npt.npt.NDArray[Any], variant: str,
+) -> dict[str, str]:
+    """The figures of the end-to-end demo report (:mod:`zerotouch.pipeline`).
+
+    Writes ``deformation_maps.png`` (recorded vs predicted tactile map at the frame
+    of peak compression, dense variants only), ``force_crossing.png``, ``wrench.png``
+    and ``latent_pca.png`` (PCA of episode-median contact latents) into ``fig_dir``.
+
+    Args:
+        fig_dir: output folder (must exist).
+        ds: the :class:`zerotouch.datasets.GraspDataset` of the demo.
+        pred: the decoder's per-frame predictions (``wrench``, ``latent``, and
+            ``deformation`` in sensor units / ``contact`` for dense variants).
+        ref: per-frame reference F* (NaN: none).
+        cross: the :func:`zerotouch.control.crossing_analysis` result of the test episodes.
+        split_of: per-episode split names (``ds.episode_values("split")``).
+        variant: the decoder variant shown.
+
+    Returns:
+        figure name -> file name (relative to ``fig_dir``).
+    """
+    fig_dir = Path(fig_dir)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    plt = _pyplot()
+
+    figs: dict[str, str] = {}
+    test_ids = np.unique(ds.episode_index[split_of == "test"])
+    # an episode with a reference F*, else the first test episode
+    with_ref = [e for e in test_ids if np.isfinite(ref[ds.episode_index == e]).any()]
+    ep = int(with_ref[0] if with_ref else test_ids[0])
+    m = ds.episode_index == ep
+    ts = ds.timestamp[m]
+    # deformation maps: recorded vs predicted at the frame of peak compression
+    if "deformation" in pred and ds.deformation is not None:
+        k = int(np.argmin(ds.fz[m]))
+        rec, hat = ds.deformation[m][k], pred["deformation"][m][k]
+        fig, axes = plt.subplots(2, 4, figsize=(12, 5))
+        names = ["dz [mm]", "dx [mm]", "dy [mm]", "contact"]
+        for j in range(4):
+            a = rec[..., j] if j < 3 else ds.contact[m][k]
+            b = hat[..., j] if j < 3 else pred["contact"][m][k]
+            lim = float(max(np.abs(a).max(), np.abs(b).max(), 1e-6))
+            cmap, vmin = ("viridis", 0.0) if j == 3 else ("coolwarm", -lim)
+            for row, img in enumerate((a, b)):
+                im = axes[row, j].imshow(img, cmap=cmap, vmin=vmin, vmax=lim)
+                axes[row, j].set_title(f"{'recorded' if row == 0 else 'predicted'} {names[j]}", fontsize=9)
+                axes[row, j].axis("off")
+            fig.colorbar(im, ax=axes[:, j], shrink=0.6)
+        fig.suptitle(f"Tactile map, test episode {ep}, frame {k} (peak compression)")
+        fig.savefig(fig_dir / "deformation_maps.png", dpi=110)
+        plt.close(fig)
+        figs["deformation_maps"] = "deformation_maps.png"
+    # force crossing
+    row = int(np.flatnonzero(cross.episode == ep)[0]) if ep in set(cross.episode.tolist()) else None
+    fstar = float(ref[m][0]) if np.isfinite(ref[m][0]) else None
+    fstar_hat = float(cross.fstar_hat[row]) if row is not None and np.isfinite(cross.fstar_hat[row]) else None
+    fig, _ = plot_force_crossing(ds.fz[m], pred["wrench"][m, 2], fstar, fstar_hat, timestamp=ts, title=f"Force crossing, test episode {ep}")
+    fig.savefig(fig_dir / "force_crossing.png", dpi=110)
+    plt.close(fig)
+    figs["force_crossing"] = "force_crossing.png"
+    # six-axis wrench
+    fig, _ = plot_wrench(ds.wrench[m], pred["wrench"][m], timestamp=ts, title=f"Six-axis wrench, test episode {ep}")
+    fig.savefig(fig_dir / "wrench.png", dpi=110)
+    plt.close(fig)
+    figs["wrench"] = "wrench.png"
+    # PCA of episode-median contact latents
+    ids, lat = _episode_median_latents(pred["latent"], ds.episode_index, ds.fz <= -0.2)
+    xy = _pca2(lat)
+    obj = dict(zip(ds.episodes["episode_index"], ds.episodes["object"]))
+    spl = dict(zip(ds.episodes["episode_index"], ds.episodes["split"]))
+    fig, ax = plt.subplots(figsize=(6, 5))
+    markers = {"train": "o", "validation": "s", "test": "^"}
+    objects = sorted(set(obj.values()))
+    colors = plt.get_cmap("tab10")
+    for e, (x, y) in zip(ids, xy):
+        ax.scatter(x, y, marker=markers.get(spl[e], "o"), color=colors(objects.index(obj[e]) % 10), s=40)
+    for j, o in enumerate(objects):
+        ax.scatter([], [], color=colors(j % 10), label=o)
+    for s, mk in markers.items():
+        ax.scatter([], [], marker=mk, color="gray", label=s)
+    ax.legend(fontsize=8)
+    ax.set_title(f"PCA of episode-median contact latents ({variant})")
+    ax.set_xlabel("PC 1")
+    ax.set_ylabel("PC 2")
+    fig.savefig(fig_dir / "latent_pca.png", dpi=110)
+    plt.close(fig)
+    figs["latent_pca"] = "latent_pca.png"
+    return figs

@@ -444,3 +444,79 @@ def ablation_table(
         index_names=["Model"],
         attrs={"component": component},
     )
+
+
+# --- Markdown of the end-to-end demo (zerotouch demo) -------------------------------------
+
+__all__ += ["demo_report_markdown"]
+
+
+def _fmt_number(value: object) -> str:
+    """Counts as integers, other floats with 3 decimals."""
+    if isinstance(value, float) and value.is_integer() and abs(value) < 1e15:
+        return str(int(value))
+    return f"{value:.3f}" if isinstance(value, float) else str(value)
+
+
+def _replay_table(rows: list[dict[str, Any]]) -> str:
+    lines = ["| Episode | Condition | Final state | F̂* [N] | F* [N] | Stop frame | Predicted / reference crossing | Force error [N] |",
+             "|---:|---|---|---:|---:|---:|---|---:|"]
+    for r in rows:
+        lines.append(f"| {r['episode']} | {r['condition']} | {r['state']} ({r['reason']}) | {r['target']:.2f} | {r['fstar']:.2f} | "
+                     f"{r['stop_frame']} | {r['predicted_frame']} / {r['reference_frame']} | {r['force_error']:.2f} |")
+    return "\n".join(lines) + "\n\n"
+
+
+def _closed_loop_table(rows: list[dict[str, Any]]) -> str:
+    if not rows:
+        return "(skipped)\n"
+    from zerotouch.metrics import wilson_interval
+
+    lines = ["| Condition | Method | Success | Wilson 95% |", "|---|---|---|---|"]
+    keys = sorted({(r["condition"], r["method"]) for r in rows}, key=lambda k: (k[0], k[1]))
+    for cond, method in keys:
+        sel = [r for r in rows if r["condition"] == cond and r["method"] == method]
+        k, n = sum(r["success"] for r in sel), len(sel)
+        lo, hi = wilson_interval(k, n)
+        lines.append(f"| {cond} | {method} | {k}/{n} | [{lo:.2f}, {hi:.2f}] |")
+    return "\n".join(lines) + "\n"
+
+
+def demo_report_markdown(m: dict[str, Any], closed_rows: list[dict[str, Any]]) -> str:
+    """The Markdown report of the end-to-end demo (``report.md`` of ``zerotouch demo``).
+
+    Args:
+        m: the demo's metrics dict (:func:`zerotouch.pipeline.run_pipeline_demo`).
+        closed_rows: its closed-loop trials (``m["closed_loop"]``).
+
+    Returns:
+        Markdown text.
+    """
+    c = m["crossing"]
+    fig = m["figures"]
+    parts = [
+        "# ZeroTouch end-to-end demo (simulated visuo-tactile data)\n",
+        f"Dataset: {m['dataset']['frames']} frames; episodes {m['dataset']['episodes']} "
+        f"(LeRobot v3.0 at `{m['dataset']['root']}`). F* labels: {m['fstar_labels']['eligible']} of "
+        f"{m['fstar_labels']['episodes']} episodes eligible.\n",
+        "Visual tokens come from the frozen random patch encoder (`zerotouch.encoders.PatchEncoder`), "
+        "a stand-in for DINOv2 ViT-S/14; the decoders are the bundled checkpoints trained on simulated "
+        "data (`scripts/train_bundled_checkpoint.py`); all inference below runs in the Rust core.\n",
+        "## Offline evaluation (full model)\n",
+        m["tables"]["offline"],
+        "\n## Ablation (Fz MAE, N)\n",
+        m["tables"]["ablation"],
+        "\n## Controller replay and force crossing (test episodes)\n",
+        "The termination controller replayed on the recorded test episodes (the decoder's F̂z and F̂*), "
+        "and the predicted versus sensor-reference force crossing (frames; force error = recorded Fz at "
+        "the predicted crossing minus F*).\n",
+        _replay_table(m["replay"]),
+        "\n".join(f"- {k}: {_fmt_number(v)}" for k, v in c.items() if not k.endswith("_ci")) + "\n",
+        "\n## Closed loop in MuJoCo (lift 5 cm, hold)\n",
+        _closed_loop_table(closed_rows),
+        "\n## Figures\n",
+        "\n".join(f"![{k}](figures/{v})" for k, v in fig.items()) + "\n",
+        "\n## Timings (s)\n",
+        "\n".join(f"- {k}: {v}" for k, v in m["seconds"].items()) + "\n",
+    ]
+    return "\n".join(parts)

@@ -19,8 +19,8 @@ pinch axis), capped below the object's compression limit:
 ``F = min(safety * m g / (2 mu) * (1 + lever_gain * |offset|), limit_fraction * limit)`` -- it
 depends on the (visible) object and grasp configuration, and on the (invisible) mass.
 
-Per frame the dataset stores the wrist-camera RGB image (headless ``mujoco.Renderer``,
-``MUJOCO_GL=egl`` or ``osmesa``), the measured closure (``observation.state``), the
+Per frame the dataset stores the wrist-camera RGB image (headless ``mujoco.Renderer``;
+EGL or OSMesa is chosen without a display), the measured closure (``observation.state``), the
 commanded closure (``action``), the gravity direction in the gripper frame, the
 left-pad wrench ``Fx..Mz`` in the sensor frame (compression negative) and the
 (18, 24, 3) deformation / (18, 24) contact maps of the elastic-pad model
@@ -35,7 +35,6 @@ of the bottle near its end, and the water-filled bottle: a load shift).
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -56,10 +55,6 @@ from zerotouch.datasets.lerobot import (
     LeRobotWriter,
 )
 from zerotouch.tactile import PadModel, pad_maps
-
-# MuJoCo picks its OpenGL platform when it is first imported: headless EGL unless the
-# user chose one (``osmesa`` for pure-software rendering).
-os.environ.setdefault("MUJOCO_GL", "egl")
 
 __all__ = ["EpisodeSpec", "GeneratorConfig", "episode_specs", "generate_dataset", "record_episode", "features"]
 
@@ -220,17 +215,13 @@ class _Recorder:
     """Renders the wrist camera and reads the pad of one environment."""
 
     def __init__(self, env: Any, config: GeneratorConfig) -> None:
-        import mujoco
-
-        from zerotouch.sim.scene import WRIST_CAMERA
+        from zerotouch.sim.scene import WRIST_CAMERA, make_renderer
 
         self.env = env
         self.config = config
         self.camera = WRIST_CAMERA
-        self.renderer = mujoco.Renderer(env.model, config.image_size, config.image_size)
-        flags = self.renderer.scene.flags
-        for f in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX):
-            flags[f] = 0
+        # make_renderer chooses a headless OpenGL backend before mujoco is imported
+        self.renderer = make_renderer(env.model, config.image_size)
 
     def close(self) -> None:
         self.renderer.close()
@@ -359,8 +350,8 @@ def generate_dataset(
 ) -> Path:
     """Generate simulated grasp episodes and write them as a LeRobotDataset v3.0.
 
-    Needs ``mujoco`` and a headless OpenGL (``MUJOCO_GL=egl`` -- the default set here
-    when unset -- or ``osmesa``).
+    Needs ``mujoco`` and an OpenGL backend: without a display and with ``MUJOCO_GL``
+    unset, EGL or else OSMesa is chosen (:func:`zerotouch._rendering.ensure_gl_backend`).
 
     Args:
         root: output folder (must be empty or absent).

@@ -10,6 +10,8 @@
 - :mod:`zerotouch.sim.methods` -- closure methods (binary, fixed force, the
   ZeroTouch rule with oracle, noisy or user-supplied estimates).
 - :mod:`zerotouch.sim.reference` -- the reference-F* search (data collection).
+- :mod:`zerotouch.sim.estimator` -- :class:`DecoderEstimator`, the learned
+  estimator (wrist camera -> frozen encoder -> Rust decoder).
 - :mod:`zerotouch.sim.benchmark` -- :func:`run_grasp_benchmark` and
   :class:`BenchmarkResult`.
 
@@ -53,6 +55,8 @@ _EXPORTS = {
     "Reference": "reference",
     "ReferenceSpec": "reference",
     "find_reference": "reference",
+    "DecoderEstimator": "estimator",
+    "make_renderer": "scene",
     "BenchmarkResult": "benchmark",
     "calibrate_fixed_force": "benchmark",
     "run_grasp_benchmark": "benchmark",

@@ -36,12 +36,55 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
 
-import mujoco
 import numpy as np
 
 from zerotouch.sim.objects import ObjectSpec
+
+if TYPE_CHECKING:
+    import mujoco
+
+_MUJOCO: ModuleType | None = None
+
+
+def _mujoco() -> ModuleType:
+    """``mujoco``, imported on first use after the headless backend is chosen.
+
+    MuJoCo fixes its OpenGL backend when it is first imported, so the choice of
+    :func:`zerotouch._rendering.ensure_gl_backend` is made before that import
+    (and never when this module is merely imported).
+    """
+    global _MUJOCO
+    if _MUJOCO is None:
+        from zerotouch._rendering import ensure_gl_backend
+
+        ensure_gl_backend()
+        import mujoco
+
+        _MUJOCO = mujoco
+    return _MUJOCO
+
+
+def make_renderer(model: Any, size: int) -> Any:
+    """A headless ``mujoco.Renderer`` of ``size`` x ``size`` pixels for ``model``.
+
+    Shadows, reflections and the skybox are off (the wrist-camera images of the
+    datasets and of the closed loop are rendered this way).
+
+    Args:
+        model: the ``mujoco.MjModel``.
+        size: image side, pixels.
+
+    Returns:
+        The renderer (call ``close()`` when done).
+    """
+    mj = _mujoco()
+    renderer = mj.Renderer(model, int(size), int(size))
+    for f in (mj.mjtRndFlag.mjRND_SHADOW, mj.mjtRndFlag.mjRND_REFLECTION, mj.mjtRndFlag.mjRND_SKYBOX):
+        renderer.scene.flags[f] = 0
+    return renderer
 
 SIDES = ("left", "right")
 """Finger names; ``left`` is the finger on gripper ``+y`` and carries the force
@@ -121,7 +164,7 @@ class GraspPose:
     def quat(self) -> np.ndarray:
         """The orientation as a MuJoCo quaternion (w, x, y, z)."""
         q = np.zeros(4)
-        mujoco.mju_mat2Quat(q, self.rotation().reshape(-1))
+        _mujoco().mju_mat2Quat(q, self.rotation().reshape(-1))
         return q
 
     def gravity_local(self) -> np.ndarray:
@@ -273,7 +316,7 @@ def build_scene(
     Returns:
         The compiled ``mujoco.MjModel``.
     """
-    return mujoco.MjModel.from_xml_string(scene_xml(obj, gripper=gripper, timestep=timestep))
+    return _mujoco().MjModel.from_xml_string(scene_xml(obj, gripper=gripper, timestep=timestep))
 
 
 @dataclass
@@ -353,21 +396,21 @@ class GraspEnv:
                 f"found {self.control_hz!r}"
             )
         self.model = build_scene(self.obj, gripper=self.gripper, timestep=self.timestep)
-        self.data = mujoco.MjData(self.model)
+        self.data = _mujoco().MjData(self.model)
         m = self.model
 
         def oid(kind: mujoco.mjtObj, name: str) -> int:
-            i = int(mujoco.mj_name2id(m, kind, name))
+            i = int(_mujoco().mj_name2id(m, kind, name))
             if i < 0:  # pragma: no cover - the MJCF is generated above
                 raise RuntimeError(f"scene is missing {name}")
             return i
 
         body, geom, site, joint, eq = (
-            mujoco.mjtObj.mjOBJ_BODY,
-            mujoco.mjtObj.mjOBJ_GEOM,
-            mujoco.mjtObj.mjOBJ_SITE,
-            mujoco.mjtObj.mjOBJ_JOINT,
-            mujoco.mjtObj.mjOBJ_EQUALITY,
+            _mujoco().mjtObj.mjOBJ_BODY,
+            _mujoco().mjtObj.mjOBJ_GEOM,
+            _mujoco().mjtObj.mjOBJ_SITE,
+            _mujoco().mjtObj.mjOBJ_JOINT,
+            _mujoco().mjtObj.mjOBJ_EQUALITY,
         )
         self._ids = _Ids(
             target_mocap=int(m.body_mocapid[oid(body, "gripper_target")]),
@@ -409,7 +452,7 @@ class GraspEnv:
             The observation dict (see :meth:`observation`).
         """
         m, d = self.model, self.data
-        mujoco.mj_resetData(m, d)
+        _mujoco().mj_resetData(m, d)
         self._closure = self._command = float(np.clip(closure, 0.0, 1.0))
         self._target_pos = np.asarray(pose.position, dtype=float).reshape(3).copy()
         self._target_quat = pose.quat()
@@ -421,9 +464,9 @@ class GraspEnv:
         self._set_finger_setpoint()
         for s in SIDES:
             d.qpos[self._ids.finger_qpos[s]] = self._finger_travel()
-        mujoco.mj_forward(m, d)
+        _mujoco().mj_forward(m, d)
         for _ in range(int(round(settle / self.timestep))):
-            mujoco.mj_step(m, d)
+            _mujoco().mj_step(m, d)
         self._peak[:] = 0.0
         return self.observation()
 
@@ -477,7 +520,7 @@ class GraspEnv:
                 err = 0.0
             self._closure += min(max(err, -ds_max), ds_max)
             self._set_finger_setpoint()
-            mujoco.mj_step(m, d)
+            _mujoco().mj_step(m, d)
             np.maximum(self._peak, self._pad_normal_forces(), out=self._peak)
         return self.observation()
 
@@ -591,7 +634,7 @@ class GraspEnv:
             c = d.contact[i]
             if c.geom1 != pad and c.geom2 != pad:
                 continue
-            mujoco.mj_contactForce(self.model, d, i, self._force_buf)
+            _mujoco().mj_contactForce(self.model, d, i, self._force_buf)
             frame = np.asarray(c.frame).reshape(3, 3)
             f_world = frame.T @ self._force_buf[:3]
             # mj_contactForce is the force geom1 exerts on geom2 along the normal
