@@ -249,7 +249,7 @@ def run_pipeline_demo(
     test = split_of == "test"
     p = preds[main_variant]
     closing = {int(e): int(c) for e, c in zip(ds.episodes["episode_index"], ds.episodes["closing_start"])}
-    ctl = {"step": gen.close_step, "closed_position": 1.0, "open_position": 0.0}
+    ctl: dict[str, Any] = {"step": gen.close_step, "closed_position": 1.0, "open_position": 0.0}
     rep = replay(p["wrench"][test, 2], p["fstar"][test], ds.gripper[test], ds.episode_index[test], {e: closing[e] for e in np.unique(ds.episode_index[test])}, **ctl)
     cross = crossing_analysis(
         ds.fz[test], p["wrench"][test, 2], p["fstar"][test], ds.gripper[test], ds.episode_index[test],

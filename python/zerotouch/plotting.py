@@ -194,8 +194,8 @@ def _episode_median_latents(
 
 
 def demo_figures(
-    fig_dir: str | Path, ds: Any, pred: Mapping[str, npt.npt.NDArray[np.float32]], ref: npt.npt.NDArray[np.float32], cross: Any,
-    split_of: npt.npt.NDArray[Any], variant: str,
+    fig_dir: str | Path, ds: Any, pred: Mapping[str, npt.NDArray[np.float32]], ref: npt.NDArray[np.float32], cross: Any,
+    split_of: npt.NDArray[Any], variant: str,
 ) -> dict[str, str]:
     """The figures of the end-to-end demo report (:mod:`zerotouch.pipeline`).
 
@@ -250,9 +250,9 @@ def demo_figures(
         plt.close(fig)
         figs["deformation_maps"] = "deformation_maps.png"
     # force crossing
-    row = int(np.flatnonzero(cross.episode == ep)[0]) if ep in set(cross.episode.tolist()) else None
+    at = int(np.flatnonzero(cross.episode == ep)[0]) if ep in set(cross.episode.tolist()) else None
     fstar = float(ref[m][0]) if np.isfinite(ref[m][0]) else None
-    fstar_hat = float(cross.fstar_hat[row]) if row is not None and np.isfinite(cross.fstar_hat[row]) else None
+    fstar_hat = float(cross.fstar_hat[at]) if at is not None and np.isfinite(cross.fstar_hat[at]) else None
     fig, _ = plot_force_crossing(ds.fz[m], pred["wrench"][m, 2], fstar, fstar_hat, timestamp=ts, title=f"Force crossing, test episode {ep}")
     fig.savefig(fig_dir / "force_crossing.png", dpi=110)
     plt.close(fig)

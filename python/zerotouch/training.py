@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 
 from zerotouch.datasets.lerobot import GraspDataset
 from zerotouch.encoders import PatchEncoder
+from zerotouch.metrics import wrench_mae
 
 __all__ = ["TrainConfig", "TrainResult", "TrainingData", "prepare", "train", "encode_images", "fstar_targets"]
 
@@ -196,14 +197,6 @@ def prepare(ds: GraspDataset, visual: NDArray[Any] | None = None, *, encoder: Pa
     )
 
 
-def _episode_mae(pred: NDArray[np.float32], target: NDArray[np.float32], episode_index: NDArray[np.int64]) -> float:
-    """Frame errors averaged within episodes, then across episodes."""
-    err = np.abs(np.asarray(pred, np.float64) - np.asarray(target, np.float64))
-    ids, inv = np.unique(episode_index, return_inverse=True)
-    per = np.bincount(inv, weights=err) / np.bincount(inv)
-    return float(per.mean())
-
-
 def predict_torch(model: Any, data: TrainingData, *, batch: int = 256) -> dict[str, NDArray[np.float32]]:
     """Run a PyTorch decoder over ``data`` (eval mode, no grad).
 
@@ -278,7 +271,7 @@ def train(
 
         bar = tqdm(total=total, desc=f"training {config.variant}", leave=False)
     weights = LossWeights()
-    best = (np.inf, -1, None)
+    best: tuple[float, int, dict[str, Any] | None] = (np.inf, -1, None)
     history: list[dict[str, float]] = []
     t = lambda a: torch.from_numpy(np.ascontiguousarray(a))  # noqa: E731
     for epoch in range(config.epochs):
@@ -303,7 +296,7 @@ def train(
             if bar is not None:
                 bar.update(1)
         pred = predict_torch(model, val_data)
-        val_fz = _episode_mae(pred["wrench"][:, 2], val_data.wrench[:, 2], val_data.episode_index)
+        val_fz = wrench_mae(pred["wrench"], val_data.wrench, val_data.episode_index)["Fz"]
         row = {"epoch": float(epoch), "val_fz_mae": val_fz, "seconds": time.perf_counter() - t0}
         row.update({f"train_{k}": v / steps_per_epoch for k, v in sums.items()})
         history.append(row)

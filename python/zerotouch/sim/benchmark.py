@@ -189,6 +189,63 @@ def _json_float(v: Any) -> Any:
     return v
 
 
+TRIALS_LOG = "trials.jsonl"
+"""Name of the per-trial log written into ``out`` as the trials finish."""
+
+
+def check_output_dir(out: str | os.PathLike[str]) -> Path:
+    """Create ``out`` if needed and make sure files can be written into it.
+
+    Called before any trial runs, so that a bad folder fails in a second rather
+    than after the whole benchmark.
+
+    Args:
+        out: output directory.
+
+    Returns:
+        The directory path.
+
+    Raises:
+        InvalidInputError: ``out`` cannot be created or written to (the message
+            names the folder and the reason).
+    """
+    from zerotouch.errors import InvalidInputError
+
+    d = Path(out)
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        probe = d / f".write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise InvalidInputError(
+            f"out: expected a writable directory, found {str(d)!r} ({e.strerror or type(e).__name__})"
+        ) from e
+    return d
+
+
+class TrialLog:
+    """Appends one JSON line per finished trial to ``out/trials.jsonl``.
+
+    Results survive an interrupted or failing run; :meth:`BenchmarkResult.save`
+    writes the complete ``trials.json`` and ``table.md`` at the end.
+
+    Args:
+        out: output directory (checked with :func:`check_output_dir`; an
+            existing ``trials.jsonl`` is replaced).
+    """
+
+    def __init__(self, out: str | os.PathLike[str]) -> None:
+        self.path = check_output_dir(out) / TRIALS_LOG
+        self.path.write_text("")
+
+    def append(self, trials: Iterable[TrialResult]) -> None:
+        """Append the summaries of ``trials`` (flushed at once)."""
+        with self.path.open("a") as f:
+            for t in trials:
+                f.write(json.dumps({k: _json_float(v) for k, v in t.summary().items()}) + "\n")
+
+
 @dataclass(frozen=True)
 class _Job:
     trial: TrialConfig
@@ -291,7 +348,9 @@ def run_grasp_benchmark(
         workers: processes (default: ``min(2, os.cpu_count())``; 1 = in-process).
         record: keep per-tick traces (saved to ``traces.npz`` with ``out``).
         progress: show a progress bar (needs tqdm; silently off without it).
-        out: directory to write ``table.md``, ``trials.json`` (+ traces) into.
+        out: directory to write ``table.md``, ``trials.json`` (+ traces) into;
+            it is checked before the first trial, and every trial is appended to
+            ``trials.jsonl`` as it finishes.
         spec: protocol parameters.
         search: reference-search parameters.
 
@@ -299,8 +358,10 @@ def run_grasp_benchmark(
         The :class:`BenchmarkResult`.
 
     Raises:
-        ValueError: unknown condition or method, ``trials < 1``, or the
-            ``estimator`` method without an estimator.
+        ValueError: unknown condition or method, an empty ``conditions`` or
+            ``methods``, ``trials < 1``, or the ``estimator`` method without an
+            estimator; :class:`zerotouch.InvalidInputError` (a ``ValueError``)
+            when ``out`` is not a writable directory.
     """
     t0 = time.perf_counter()
     spec = spec or ProtocolSpec()
@@ -308,6 +369,10 @@ def run_grasp_benchmark(
     if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
         raise ValueError(f"trials: expected an integer >= 1, found {trials!r}")
     conditions = list(conditions)
+    if not conditions:
+        raise ValueError(f"conditions: expected at least one of {sorted(CONDITIONS)}, found none")
+    if methods is not None and not list(methods):
+        raise ValueError(f"methods: expected at least one of {list(METHOD_NAMES)}, found none")
     for c in conditions:
         if c not in CONDITIONS:
             raise ValueError(f"conditions: expected keys of {sorted(CONDITIONS)}, found {c!r}")
@@ -319,6 +384,7 @@ def run_grasp_benchmark(
             raise ValueError(f"methods: expected names from {list(METHOD_NAMES)}, found {m!r}")
     if "estimator" in methods and estimator is None:
         raise ValueError("estimator: expected a callable for method 'estimator', found None")
+    log = TrialLog(out) if out is not None else None  # checks the folder before any simulation
     if fixed_force is None:
         fixed_force = calibrate_fixed_force(spec=spec, search=search)[0] if "fixed_force" in methods else -4.0
         if not math.isfinite(fixed_force):
@@ -335,16 +401,20 @@ def run_grasp_benchmark(
     ]
     results: list[_JobResult] = []
     bar = _progress(len(jobs), progress)
+    def done(r: _JobResult) -> None:
+        results.append(r)
+        if log is not None:
+            log.append(r.trials)
+        bar.update(1)
+
     if workers <= 1:
         for job in jobs:
-            results.append(_run_job(job))
-            bar.update(1)
+            done(_run_job(job))
     else:
         ctx = mp.get_context("spawn")
         with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
             for r in pool.map(_run_job, jobs, chunksize=1):
-                results.append(r)
-                bar.update(1)
+                done(r)
     bar.close()
     all_trials = [t for r in results for t in r.trials]
     refs = {(j.trial.condition, j.trial.index): r.reference for j, r in zip(jobs, results)}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
 _DEFAULT_CONDITIONS = "unseen_object,unseen_grasp,content_shift"
@@ -30,17 +31,26 @@ def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
             "a MuJoCo scene and print a success table with Wilson 95% intervals."
         ),
     )
+    p.add_argument(
+        "--sim",
+        choices=("mujoco", "robosuite"),
+        default="mujoco",
+        help="simulator: zerotouch's MuJoCo scene (default) or robosuite's Lift with a robot arm "
+        "(needs the robosuite extra; its conditions and methods are listed in the README)",
+    )
+    p.add_argument("--robot", default="Panda", help="robosuite robot (--sim robosuite; default Panda)")
+    p.add_argument("--gripper", default=None, help="robosuite gripper (--sim robosuite; default the robot's)")
     p.add_argument("--trials", type=int, default=20, help="trials per condition (default 20)")
     p.add_argument("--seed", type=int, default=0, help="benchmark seed (default 0)")
     p.add_argument(
         "--conditions",
-        default=_DEFAULT_CONDITIONS,
+        default=None,
         help=f"comma-separated conditions (default {_DEFAULT_CONDITIONS}; "
         "also seen_box, seen_bottle)",
     )
     p.add_argument(
         "--methods",
-        default=_DEFAULT_METHODS,
+        default=None,
         help=f"comma-separated methods (default {_DEFAULT_METHODS})",
     )
     p.add_argument(
@@ -57,21 +67,81 @@ def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
+def _fail(message: str) -> int:
+    print(f"zerotouch grasp-bench: error: {message}", file=sys.stderr)
+    return 2
+
+
 def _run(args: argparse.Namespace) -> int:
+    if args.sim == "robosuite":
+        from zerotouch.robosuite.benchmark import DEFAULT_CONDITIONS as rc
+        from zerotouch.robosuite.benchmark import DEFAULT_METHODS as rm
+
+        default_conditions, default_methods = ",".join(rc), ",".join(rm)
+    else:
+        default_conditions, default_methods = _DEFAULT_CONDITIONS, _DEFAULT_METHODS
+    if args.conditions is None:
+        args.conditions = default_conditions
+    if args.methods is None:
+        args.methods = default_methods
+    conditions, methods = _csv(args.conditions), _csv(args.methods)
+    if not conditions:
+        return _fail(f"--conditions: expected at least one condition, found {args.conditions!r}")
+    if not methods:
+        return _fail(f"--methods: expected at least one method, found {args.methods!r}")
+    if args.out is not None:
+        from zerotouch.errors import InvalidInputError
+        from zerotouch.sim.benchmark import check_output_dir
+
+        try:  # before any trial runs
+            check_output_dir(args.out)
+        except InvalidInputError as e:
+            return _fail(f"--out: {e}")
+    if args.sim == "robosuite":
+        return _run_robosuite(args, conditions, methods)
     from zerotouch.sim.benchmark import run_grasp_benchmark
 
-    result = run_grasp_benchmark(
-        conditions=_csv(args.conditions),
-        methods=_csv(args.methods),
-        trials=args.trials,
-        seed=args.seed,
-        fixed_force=args.fixed_force,
-        workers=args.workers,
-        record=args.record,
-        progress=not args.no_progress,
-        out=args.out,
-    )
+    try:
+        result = run_grasp_benchmark(
+            conditions=conditions,
+            methods=methods,
+            trials=args.trials,
+            seed=args.seed,
+            fixed_force=args.fixed_force,
+            workers=args.workers,
+            record=args.record,
+            progress=not args.no_progress,
+            out=args.out,
+        )
+    except ValueError as e:
+        return _fail(str(e))
     print(result.table_markdown(outcomes=True))
+    print(f"{len(result.trials)} trials in {result.wall_time:.1f} s (seed {result.seed})")
+    if args.out:
+        print(f"wrote {args.out}")
+    return 0
+
+
+def _run_robosuite(args: argparse.Namespace, conditions: list[str], methods: list[str]) -> int:
+    from zerotouch.robosuite.benchmark import run_robosuite_benchmark
+
+    try:
+        result = run_robosuite_benchmark(
+            conditions=conditions,
+            methods=methods,
+            trials=args.trials,
+            seed=args.seed,
+            fixed_force=args.fixed_force,
+            robot=args.robot,
+            gripper=args.gripper,
+            progress=not args.no_progress,
+            out=args.out,
+        )
+    except ValueError as e:
+        return _fail(str(e))
+    print(result.table_markdown(outcomes=True))
+    for note in result.notes:
+        print(f"note: {note}")
     print(f"{len(result.trials)} trials in {result.wall_time:.1f} s (seed {result.seed})")
     if args.out:
         print(f"wrote {args.out}")

@@ -23,7 +23,7 @@ __all__ = ["DecoderEstimator", "ImageEncoder"]
 class ImageEncoder(Protocol):
     """A frozen image encoder: (H, W, 3) uint8 image -> (T, D) visual tokens."""
 
-    def __call__(self, image: NDArray[np.uint8]) -> NDArray[Any]: ...
+    def __call__(self, images: Any) -> NDArray[Any]: ...
 
 
 class DecoderEstimator:
