@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -236,8 +236,23 @@ def run_robosuite_trial(
     protocol: RobosuiteProtocol = RobosuiteProtocol(),
     estimator_obs: dict[str, Any] | None = None,
     record: bool = False,
+    on_tick: Callable[[dict[str, Any], float, str], None] | None = None,
 ) -> TrialResult:
-    """Run one trial of the protocol (see the module docstring)."""
+    """Run one trial of the protocol (see the module docstring).
+
+    Args:
+        wrapper: the wrapped environment (its cube is the trial's condition's).
+        trial: the trial configuration.
+        method: the closure method.
+        protocol: protocol parameters.
+        estimator_obs: extra keys for the estimator's observation.
+        record: keep per-tick traces.
+        on_tick: ``on_tick(obs, command, phase)`` after every control tick (the
+            observation after the tick, the command applied in it).
+
+    Returns:
+        The :class:`zerotouch.sim.TrialResult`.
+    """
     t0 = time.perf_counter()
     p = protocol
     cube = trial.cube
@@ -256,10 +271,12 @@ def run_robosuite_trial(
         o.update({"phase": phase, "tick": ticks, "fstar_ref": fref, "condition": trial.condition, "appearance": trial.condition, "wrapper": wrapper})
         return o
 
-    def tick(delta: Any, command: float) -> dict[str, Any]:
+    def tick(delta: Any, command: float, phase: str) -> dict[str, Any]:
         nonlocal ticks
         o = wrapper.step(delta, command)
         ticks += 1
+        if on_tick is not None:
+            on_tick(o, command, phase)
         if record:
             for k, v in (("time", o["time"]), ("gripper", o["gripper"]), ("command", command), ("fz", o["fz"]), ("object_z", o["object_position"][2])):
                 trace[k].append(float(v))
@@ -271,29 +288,29 @@ def run_robosuite_trial(
     # approach: above the cube, then down; the method sees every tick (F* window)
     for i in range(p.approach_ticks):
         target = above if i < p.approach_ticks // 2 else grasp
-        obs = tick(_toward(target, obs["eef_pos"]), method.command(full(obs, "approach")))
+        obs = tick(_toward(target, obs["eef_pos"]), method.command(full(obs, "approach")), "approach")
     method.start_closing()
     closing_ticks = 0
     hold_pos = obs["eef_pos"].copy()
     while closing_ticks < p.max_closing_ticks:
         cmd = method.command(full(obs, "closing"))
-        obs = tick(_toward(hold_pos, obs["eef_pos"]), cmd)
+        obs = tick(_toward(hold_pos, obs["eef_pos"]), cmd, "closing")
         closing_ticks += 1
         if method.closing_done(full(obs, "closing")):
             break
     cmd = float(obs["gripper_command"])
     for _ in range(p.settle_ticks):
-        obs = tick(_toward(hold_pos, obs["eef_pos"]), cmd)
+        obs = tick(_toward(hold_pos, obs["eef_pos"]), cmd, "settle")
     rel0 = np.asarray(obs["object_position"]) - np.asarray(obs["eef_pos"])
     z0 = float(obs["object_position"][2])
     lifted = hold_pos + np.array([0.0, 0.0, p.lift_height])
     for i in range(p.lift_ticks):
         goal = hold_pos + (lifted - hold_pos) * min(1.0, (i + 1) / (0.8 * p.lift_ticks))
-        obs = tick(_toward(goal, obs["eef_pos"]), cmd)
+        obs = tick(_toward(goal, obs["eef_pos"]), cmd, "lift")
     fz_hold = []
     slip = 0.0
     for _ in range(int(round(p.hold_time * hz))):
-        obs = tick(_toward(lifted, obs["eef_pos"]), cmd)
+        obs = tick(_toward(lifted, obs["eef_pos"]), cmd, "hold")
         fz_hold.append(obs["fz"])
         rel = np.asarray(obs["object_position"]) - np.asarray(obs["eef_pos"])
         slip = max(slip, float(np.linalg.norm(rel - rel0)))
@@ -379,9 +396,9 @@ def run_robosuite_benchmark(
         gripper: gripper type (None: the robot's default).
         estimator: ``estimator(obs) -> (fz_hat, fstar_hat)`` for ``estimator``; the
             observation is the wrapper's (``image`` is the wrist image).
-        fixed_force: target of ``fixed_force``, N; None: the strongest reference
-            F* of the nominal ``lift`` and ``heavy`` cubes (what one would fix after
-            trying them).
+        fixed_force: target of ``fixed_force``, N; None: the reference F* of
+            robosuite's own Lift cube (what one would fix after trying the task's
+            object).
         camera: render the wrist camera (default: only for ``estimator``).
         image_size: wrist image side, pixels.
         protocol: protocol parameters.
@@ -420,7 +437,8 @@ def run_robosuite_benchmark(
         notes.append(LEARNED_GAP)
     log = TrialLog(out) if out is not None else None
     if fixed_force is None:
-        fixed_force = min(reference_fstar(CUBES[k].mass, CUBES[k].friction, CUBES[k].compression_limit, p) for k in ("lift", "heavy"))
+        lift = CUBES["lift"]
+        fixed_force = reference_fstar(lift.mass, lift.friction, lift.compression_limit, p)
     if camera is None:
         camera = "estimator" in methods
     step = 0.0

@@ -361,16 +361,17 @@ class ZeroTouchWrapper:
             return math.nan
         return (self.open_width - w) / (self.open_width - self.closed_width)
 
-    def pad_wrench(self) -> NDArray[np.float64]:
-        """Contact wrench on the reference pad, pad frame: ``Fx Fy Fz Mx My Mz``.
+    def pad_contacts(self) -> list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]]:
+        """The reference pad's contacts in the pad frame: ``(position, force, torque)``.
 
-        N and N m about the pad centre; compression is negative ``Fz``.
+        ``force`` is what the other body exerts on the pad (compression: ``-z``),
+        ``torque`` the contact's torsional/rolling torque on the pad (both (3,)).
         """
         sim = self.env.sim
         raw_m, raw_d = sim.model._model, sim.data._data
         pads = set(self._pad_geoms[self.pad])
         o, rot = self.pad_frame()
-        f_sum, m_sum = np.zeros(3), np.zeros(3)
+        out = []
         for i in range(raw_d.ncon):
             c = raw_d.contact[i]
             on1, on2 = c.geom1 in pads, c.geom2 in pads
@@ -378,13 +379,23 @@ class ZeroTouchWrapper:
                 continue
             self._mj.mj_contactForce(raw_m, raw_d, i, self._buf)
             frame = np.asarray(c.frame).reshape(3, 3)
-            f = frame.T @ self._buf[:3]  # force of geom1 on geom2, world
+            f = frame.T @ self._buf[:3]  # force of geom1 on geom2 (normal: geom1 -> geom2), world
             t = frame.T @ self._buf[3:]
             if on1:  # the pad is geom1: it receives the opposite
                 f, t = -f, -t
-            f_sum += f
-            m_sum += t + np.cross(np.asarray(c.pos) - o, f)
-        return np.concatenate([rot.T @ f_sum, rot.T @ m_sum])
+            out.append((rot.T @ (np.asarray(c.pos, np.float64) - o), rot.T @ f, rot.T @ t))
+        return out
+
+    def pad_wrench(self) -> NDArray[np.float64]:
+        """Contact wrench on the reference pad, pad frame: ``Fx Fy Fz Mx My Mz``.
+
+        N and N m about the pad centre; compression is negative ``Fz``.
+        """
+        w = np.zeros(6)
+        for r, f, t in self.pad_contacts():
+            w[:3] += f
+            w[3:] += t + np.cross(r, f)
+        return w
 
     def gravity(self, quat_xyzw: Any | None = None) -> NDArray[np.float64]:
         """Gravity in the gripper (TCP site) frame, ``R.T @ (0, 0, -9.81)``, m/s^2."""
