@@ -44,6 +44,19 @@ def test_observation_conventions_and_pad_wrench(panda) -> None:
     obs = w.reset(closure=w.closure_for_width(0.042 + 0.02))
     assert macros.IMAGE_CONVENTION == "opencv"
     assert obs["image"].shape == (32, 32, 3) and obs["image"].dtype == np.uint8
+    # upright: matches MuJoCo's own Renderer (which returns rows top first), not its flip
+    import mujoco
+
+    r = mujoco.Renderer(w.env.sim.model._model, 32, 32)
+    r.update_scene(w.env.sim.data._data, camera="robot0_eye_in_hand")
+    ref_img = r.render().astype(np.float64)
+    r.close()
+    img = obs["image"].astype(np.float64)
+
+    def corr(a, b):
+        return float(np.corrcoef(a.ravel(), b.ravel())[0, 1])
+
+    assert corr(img, ref_img) > 0.9 and corr(img, ref_img) > corr(img[::-1], ref_img) + 0.1
     # gravity: R.T @ (0, 0, -9.81), R from robot0_eef_quat_site (xyzw) -- via scipy
     q = obs["robosuite"]["robot0_eef_quat_site"]
     ref = Rotation.from_quat(q).as_matrix().T @ np.array([0.0, 0.0, -9.81])
@@ -118,10 +131,11 @@ def test_reduced_benchmark_cli(tmp_path, capsys) -> None:
 
 def test_lerobot_dataset_with_robotiq85(tmp_path) -> None:
     from zerotouch.datasets import load_lerobot
-    from zerotouch.robosuite import generate_robosuite_dataset
+    from zerotouch.robosuite import RobosuiteProtocol, generate_robosuite_dataset
 
+    short = RobosuiteProtocol(hold_time=0.5, approach_ticks=30, lift_ticks=15)
     root = generate_robosuite_dataset(tmp_path / "ds", {"train": 1}, conditions=["lift"], gripper="Robotiq85Gripper",
-                                      image_size=32, progress=False)
+                                      image_size=32, protocol=short, progress=False)
     ds = load_lerobot(root)
     assert len(ds.episodes["episode_index"]) == 1
     n = len(ds)
@@ -129,6 +143,7 @@ def test_lerobot_dataset_with_robotiq85(tmp_path) -> None:
     np.testing.assert_allclose(np.linalg.norm(ds.gravity, axis=1), 1.0, atol=1e-4)
     assert ds.fz.min() < -1.0  # the pad was squeezed (compression negative)
     assert ds.fz[: int(ds.episodes["closing_start"][0])].max() <= 1e-6  # no force before closing
-    assert ds.images().shape[1:] == (32, 32, 3)
+    images = ds.images()
+    assert images.shape[1:] == (32, 32, 3) and images.dtype == np.uint8 and images.std() > 1.0
     assert ds.episode_values("gripper")[0] == "Robotiq85Gripper"
     assert bool(ds.episode_values("success")[0])

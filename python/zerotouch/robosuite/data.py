@@ -37,6 +37,7 @@ def generate_robosuite_dataset(
     robot: str = "Panda",
     gripper: str | None = None,
     image_size: int = 64,
+    protocol: Any = None,
     progress: bool = True,
 ) -> Path:
     """Record robosuite grasp episodes and write them as a LeRobotDataset v3.0.
@@ -50,6 +51,8 @@ def generate_robosuite_dataset(
         robot: robosuite robot.
         gripper: gripper type (None: the robot's default).
         image_size: wrist image side, pixels.
+        protocol: a :class:`zerotouch.robosuite.RobosuiteProtocol` (default: the
+            benchmark's: lift 5 cm, hold 2 s).
         progress: show a progress bar.
 
     Returns:
@@ -73,7 +76,7 @@ def generate_robosuite_dataset(
     for c in conds:
         if c not in CONDITIONS:
             raise InvalidInputError(f"conditions: expected keys of {list(CONDITIONS)}, found {c!r}")
-    p = RobosuiteProtocol()
+    p = protocol if protocol is not None else RobosuiteProtocol()
     writer = LeRobotWriter(root, features(image_size), fps=20, robot_type=f"robosuite_{robot.lower()}")
     ranges: dict[str, tuple[int, int]] = {}
     bar = _progress(len(conds) * sum(plan.values()), progress)
