@@ -50,6 +50,7 @@ import zerotouch, zerotouch.sim, zerotouch.sim.scene, zerotouch.sim.benchmark, z
 import zerotouch.sim.protocol, zerotouch.sim.estimator, zerotouch.sim.reference, zerotouch.pipeline
 import zerotouch.training, zerotouch.cli, zerotouch.plotting, zerotouch.report, zerotouch._rendering
 import zerotouch.datasets, zerotouch.datasets.generator
+import zerotouch.robosuite, zerotouch.robosuite.env, zerotouch.robosuite.benchmark, zerotouch.robosuite.data
 print(json.dumps({"changed": sorted(k for k in set(before) | set(os.environ) if before.get(k) != os.environ.get(k)),
                   "mujoco": "mujoco" in sys.modules, "robosuite": "robosuite" in sys.modules}))
 """

@@ -399,6 +399,7 @@ class ZeroTouchWrapper:
 
     def gravity(self, quat_xyzw: Any | None = None) -> NDArray[np.float64]:
         """Gravity in the gripper (TCP site) frame, ``R.T @ (0, 0, -9.81)``, m/s^2."""
+        r: NDArray[np.float64]
         if quat_xyzw is None:
             r = np.asarray(self.env.sim.data.site_xmat[self._eef_site], np.float64).reshape(3, 3)
         else:
