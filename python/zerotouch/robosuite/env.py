@@ -3,7 +3,7 @@
 :func:`make_env` builds robosuite's ``Lift`` task with a cube of chosen size, mass,
 friction and fragility (:class:`CubeSpec`), headless (the OpenGL backend is chosen
 by :func:`zerotouch._rendering.ensure_gl_backend` before robosuite is imported),
-with images the right way up (``macros.IMAGE_CONVENTION = "opencv"``), shadows off
+with images the right way up (``macros.IMAGE_CONVENTION = "opencv"``), shadows, reflections and skybox off
 and a small eye-in-hand camera. :class:`ZeroTouchWrapper` turns it into what
 ZeroTouch needs:
 
@@ -286,6 +286,15 @@ class ZeroTouchWrapper:
         self.env.reset()
         return widths[0], widths[1]
 
+    def _fast_rendering(self) -> None:
+        """Shadows, reflections and the skybox off in robosuite's offscreen scene (~2.5x faster)."""
+        ctx = getattr(self.env.sim, "_render_context_offscreen", None)
+        scn = getattr(ctx, "scn", None)
+        if scn is not None:
+            flags = self._mj.mjtRndFlag
+            for f in (flags.mjRND_SHADOW, flags.mjRND_REFLECTION, flags.mjRND_SKYBOX):
+                scn.flags[f] = 0
+
     def reset(self, *, cube_xy: tuple[float, float] = (0.0, 0.0), mass: float | None = None, friction: float | None = None, closure: float = 0.0) -> dict[str, Any]:
         """Reset the env, place the cube and set its physics; return the observation.
 
@@ -297,6 +306,7 @@ class ZeroTouchWrapper:
         """
         env = self.env
         rs_obs = env.reset()
+        self._fast_rendering()
         sim = env.sim
         cube = getattr(env, "cube", None)
         spec = getattr(env, "cube_spec", None)

@@ -139,9 +139,7 @@ def _run_robosuite(args: argparse.Namespace, conditions: list[str], methods: lis
         )
     except ValueError as e:
         return _fail(str(e))
-    print(result.table_markdown(outcomes=True))
-    for note in result.notes:
-        print(f"note: {note}")
+    print(result.table_markdown(outcomes=True))  # ends with the run's notes (e.g. the learned gap)
     print(f"{len(result.trials)} trials in {result.wall_time:.1f} s (seed {result.seed})")
     if args.out:
         print(f"wrote {args.out}")

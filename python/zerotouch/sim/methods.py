@@ -28,7 +28,7 @@ in [0, 1]; 0 open, 1 closed), ``gripper_command``, ``gravity`` ((3,) unit gravit
 direction in the gripper frame), ``base_position`` ((3,) m), ``base_quat``,
 ``appearance`` (what the object looks like: ``"bottle"`` for both the empty and
 the filled bottle), ``condition``, ``env`` (the :class:`~zerotouch.sim.GraspEnv`;
-render the wrist camera with ``mujoco.Renderer(env.model)`` and
+render the wrist camera with ``zerotouch.sim.make_renderer(env.model, size)`` and
 ``renderer.update_scene(env.data, camera=zerotouch.sim.WRIST_CAMERA)``).
 Privileged ground truth, for oracles and noise models only -- an honest
 estimator must not read them: ``fz`` (true left-pad Fz, N, compression

@@ -375,8 +375,8 @@ class GraspEnv:
         gripper: gripper parameters.
         timestep: physics timestep, s.
         control_hz: control rate, Hz (``substeps = round(1 / (timestep * control_hz))``).
-        model: the ``mujoco.MjModel`` (for rendering pass it to ``mujoco.Renderer``
-            with camera :data:`WRIST_CAMERA`).
+        model: the ``mujoco.MjModel`` (for rendering pass it to :func:`make_renderer`
+            and render camera :data:`WRIST_CAMERA`).
         data: the ``mujoco.MjData``.
     """
 
