@@ -277,12 +277,19 @@ class ZeroTouchWrapper:
         return (self.open_width - (width + self.closed_width)) / (self.open_width - self.closed_width)
 
     def _calibrate(self) -> tuple[float, float]:
-        self.env.reset()
-        widths = []
-        for c in (0.0, 1.0):
-            for _ in range(20):
-                self.step(None, c)
-            widths.append(self.gripper_width())
+        image = f"{self.camera}_image" if self.camera else None
+        if image:  # no rendering while calibrating
+            self.env.modify_observable(image, "enabled", False)
+        try:
+            self.env.reset()
+            widths = []
+            for c in (0.0, 1.0):
+                for _ in range(20):
+                    self.step(None, c)
+                widths.append(self.gripper_width())
+        finally:
+            if image:
+                self.env.modify_observable(image, "enabled", True)
         self.env.reset()
         return widths[0], widths[1]
 

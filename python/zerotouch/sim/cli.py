@@ -28,7 +28,8 @@ def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
         help="closed-loop grasp benchmark in MuJoCo (lift 5 cm, hold 2 s)",
         description=(
             "Run every closure method on the same seeded trials of each condition in "
-            "a MuJoCo scene and print a success table with Wilson 95% intervals."
+            "a MuJoCo scene (or robosuite's Lift with a robot arm, --sim robosuite) and "
+            "print a success table with Wilson 95% intervals."
         ),
     )
     p.add_argument(
@@ -46,12 +47,13 @@ def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
         "--conditions",
         default=None,
         help=f"comma-separated conditions (default {_DEFAULT_CONDITIONS}; "
-        "also seen_box, seen_bottle)",
+        "also seen_box, seen_bottle; --sim robosuite: lift,heavy,large,slippery,fragile)",
     )
     p.add_argument(
         "--methods",
         default=None,
-        help=f"comma-separated methods (default {_DEFAULT_METHODS})",
+        help=f"comma-separated methods (default {_DEFAULT_METHODS}; "
+        "--sim robosuite: binary,fixed_force,oracle, also estimated)",
     )
     p.add_argument(
         "--fixed-force",
@@ -59,7 +61,7 @@ def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
         default=None,
         help="target of fixed_force in N (negative); default: calibrated on the seen objects",
     )
-    p.add_argument("--workers", type=int, default=None, help="processes (default 2)")
+    p.add_argument("--workers", type=int, default=None, help="processes (default 2; --sim robosuite: 1)")
     p.add_argument("--out", default=None, help="directory for table.md, trials.json (+ traces)")
     p.add_argument("--record", action="store_true", help="keep per-tick traces (traces.npz)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -134,6 +136,7 @@ def _run_robosuite(args: argparse.Namespace, conditions: list[str], methods: lis
             fixed_force=args.fixed_force,
             robot=args.robot,
             gripper=args.gripper,
+            record=args.record,
             progress=not args.no_progress,
             out=args.out,
         )
