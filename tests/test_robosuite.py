@@ -65,7 +65,7 @@ def test_observation_conventions_and_pad_wrench(panda) -> None:
     # free air: no pad force; closure calibrated to [0, 1]
     assert np.allclose(obs["wrench"], 0.0) and w.open_width > w.closed_width > 0.0
     # a grasp with the ZeroTouch rule (sensor oracle), checked at every tick
-    from zerotouch.robosuite.benchmark import CONDITIONS, _make_trial, _method, run_robosuite_trial
+    from zerotouch.robosuite.benchmark import CONDITIONS, make_robosuite_trial, make_robosuite_method, run_robosuite_trial
 
     seen = []
 
@@ -76,7 +76,7 @@ def test_observation_conventions_and_pad_wrench(panda) -> None:
         seen.append((phase, o["fz"], normals["left"], normals["right"], rot, (other - o_) / np.linalg.norm(other - o_), o["gripper"]))
 
     step = 0.001 / (w.open_width - w.closed_width)
-    r = run_robosuite_trial(w, _make_trial(CONDITIONS["lift"], 0, 0), _method("oracle", fixed_force=-1.0, estimator=None, seed=0, step=step), on_tick=check)
+    r = run_robosuite_trial(w, make_robosuite_trial(CONDITIONS["lift"], 0, 0), make_robosuite_method("oracle", fixed_force=-1.0, estimator=None, seed=0, step=step), on_tick=check)
     assert r.outcome == "success"
     hold = [x for x in seen if x[0] == "hold"]
     assert len(hold) == 40  # 2 s at 20 Hz

@@ -54,6 +54,9 @@ __all__ = [
     "RobosuiteBenchmarkResult",
     "RobosuiteCondition",
     "RobosuiteProtocol",
+    "RobosuiteTrial",
+    "make_robosuite_method",
+    "make_robosuite_trial",
     "reference_fstar",
     "run_robosuite_benchmark",
     "run_robosuite_trial",
@@ -143,7 +146,9 @@ def reference_fstar(mass: float, friction: float, limit: float, protocol: Robosu
 
 
 @dataclass(frozen=True)
-class _Trial:
+class RobosuiteTrial:
+    """One seeded trial: condition, index, seed, the varied cube and its table position (m)."""
+
     condition: str
     index: int
     seed: int
@@ -151,12 +156,13 @@ class _Trial:
     xy: tuple[float, float]
 
 
-def _make_trial(cond: RobosuiteCondition, index: int, seed: int) -> _Trial:
+def make_robosuite_trial(cond: RobosuiteCondition, index: int, seed: int) -> RobosuiteTrial:
+    """The ``index``-th trial of ``cond`` for ``seed`` (mass, friction and position varied)."""
     rng = np.random.default_rng([seed, index, sorted(CONDITIONS).index(cond.name)])
     m = cond.cube.mass * (1.0 + rng.uniform(-cond.mass_range, cond.mass_range))
     mu = cond.cube.friction * (1.0 + rng.uniform(-cond.friction_range, cond.friction_range))
     xy = tuple(float(v) for v in rng.uniform(-cond.position_jitter, cond.position_jitter, 2))
-    return _Trial(cond.name, index, seed, replace(cond.cube, mass=float(m), friction=float(mu)), (xy[0], xy[1]))
+    return RobosuiteTrial(cond.name, index, seed, replace(cond.cube, mass=float(m), friction=float(mu)), (xy[0], xy[1]))
 
 
 class _CommandStepping(ZeroTouchClosure):
@@ -205,7 +211,16 @@ class _Binary(BinaryClosure):
         return False
 
 
-def _method(name: str, *, fixed_force: float, estimator: Estimator | None, seed: int, step: float) -> Any:
+def make_robosuite_method(name: str, *, fixed_force: float, estimator: Estimator | None, seed: int, step: float) -> Any:
+    """A fresh closure method of :data:`METHOD_NAMES` (force methods step from the command).
+
+    Args:
+        name: method key.
+        fixed_force: target of ``fixed_force``, N.
+        estimator: the callable of ``estimator``.
+        seed: noise seed of ``estimated``.
+        step: closing increment per tick, closure units.
+    """
     if name == "binary":
         return _Binary(name="binary")
     est: Any
@@ -230,7 +245,7 @@ def _toward(target: np.ndarray, pos: np.ndarray, gain: float = 12.0) -> np.ndarr
 
 def run_robosuite_trial(
     wrapper: ZeroTouchWrapper,
-    trial: _Trial,
+    trial: RobosuiteTrial,
     method: Any,
     *,
     protocol: RobosuiteProtocol = RobosuiteProtocol(),
@@ -454,11 +469,11 @@ def run_robosuite_benchmark(
             gripper_name = type(w.gripper).__name__
             step = p.step_width / (w.open_width - w.closed_width)
             for i in range(trials):
-                trial = _make_trial(cond, i, seed)
+                trial = make_robosuite_trial(cond, i, seed)
                 refs[(c, i)] = reference_fstar(trial.cube.mass, trial.cube.friction, trial.cube.compression_limit, p)
                 done = []
                 for name in methods:
-                    method = _method(name, fixed_force=float(fixed_force), estimator=estimator, seed=seed + i, step=step)
+                    method = make_robosuite_method(name, fixed_force=float(fixed_force), estimator=estimator, seed=seed + i, step=step)
                     done.append(run_robosuite_trial(w, trial, method, protocol=p, record=record))
                     bar.update(1)
                 all_trials += done

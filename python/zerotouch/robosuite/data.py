@@ -61,7 +61,7 @@ def generate_robosuite_dataset(
     from zerotouch.datasets.generator import features
     from zerotouch.datasets.lerobot import ACTION, CONTACT, DEFORMATION, GRAVITY, STATE, WRENCH, WRIST, LeRobotWriter
     from zerotouch.errors import InvalidInputError
-    from zerotouch.robosuite.benchmark import CONDITIONS, RobosuiteProtocol, _make_trial, _method, reference_fstar, run_robosuite_trial
+    from zerotouch.robosuite.benchmark import CONDITIONS, RobosuiteProtocol, make_robosuite_trial, make_robosuite_method, reference_fstar, run_robosuite_trial
     from zerotouch.robosuite.env import ZeroTouchWrapper, make_env
     from zerotouch.sim.benchmark import _progress
     from zerotouch.tactile import pad_maps
@@ -91,7 +91,7 @@ def generate_robosuite_dataset(
                 w = ZeroTouchWrapper(env)
                 step = p.step_width / (w.open_width - w.closed_width)
                 for i in range(n):
-                    trial = _make_trial(cond, offset + i, seed)
+                    trial = make_robosuite_trial(cond, offset + i, seed)
                     frames: list[dict[str, Any]] = []
                     phases: list[str] = []
 
@@ -113,7 +113,7 @@ def generate_robosuite_dataset(
                         })
                         phases.append(phase)
 
-                    method = _method("oracle", fixed_force=-1.0, estimator=None, seed=seed, step=step)
+                    method = make_robosuite_method("oracle", fixed_force=-1.0, estimator=None, seed=seed, step=step)
                     r = run_robosuite_trial(w, trial, method, protocol=p, on_tick=record)
                     out = {k: np.stack([f[k] for f in frames]) for k in frames[0]}
                     meta = {
