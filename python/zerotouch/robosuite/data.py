@@ -10,7 +10,9 @@ datasets, so :func:`zerotouch.datasets.load_lerobot` and :mod:`zerotouch.trainin
 read them unchanged:
 
 - ``observation.images.wrist``: the eye-in-hand image (upright);
-- ``observation.state``: measured closure; ``action``: the closure command;
+- ``observation.state``: ``[measured closure, gx, gy, gz]``; ``action``: ``[TCP x, y,
+  z, closure command]`` (the TCP position reached, robosuite's OSC tracks the
+  scripted target); ``observation.environment_state``: the pad wrench;
 - gravity: the unit gravity direction in the gripper frame (the wrapper's
   ``R.T @ (0, 0, -9.81)`` divided by 9.81, as the MuJoCo datasets store it);
 - the left-pad wrench in the pad frame (compression negative) and the elastic-pad
@@ -59,6 +61,7 @@ def generate_robosuite_dataset(
         The dataset root.
     """
     from zerotouch.datasets.generator import features
+    from zerotouch.datasets.generator import ENV_STATE
     from zerotouch.datasets.lerobot import ACTION, CONTACT, DEFORMATION, GRAVITY, STATE, WRENCH, WRIST, LeRobotWriter
     from zerotouch.errors import InvalidInputError
     from zerotouch.robosuite.benchmark import CONDITIONS, RobosuiteProtocol, make_robosuite_trial, make_robosuite_method, reference_fstar, run_robosuite_trial
@@ -102,12 +105,15 @@ def generate_robosuite_dataset(
                             normal.append(max(-float(f[2]), 0.0))
                             tangential.append(f[:2])
                         deformation, contact = pad_maps(np.reshape(pts, (-1, 2)), np.asarray(normal), np.reshape(tangential, (-1, 2)))
+                        gravity = (np.asarray(obs["gravity"]) / 9.81).astype(np.float32)
+                        wrench = np.asarray(obs["wrench"], np.float32)
                         frames.append({
                             WRIST: obs["image"],
-                            STATE: np.float32(obs["gripper"]),
-                            ACTION: np.float32(command),
-                            GRAVITY: (np.asarray(obs["gravity"]) / 9.81).astype(np.float32),
-                            WRENCH: np.asarray(obs["wrench"], np.float32),
+                            STATE: np.concatenate([[obs["gripper"]], gravity]).astype(np.float32),
+                            ENV_STATE: wrench,
+                            ACTION: np.concatenate([obs["eef_pos"], [command]]).astype(np.float32),
+                            GRAVITY: gravity,
+                            WRENCH: wrench,
                             DEFORMATION: deformation,
                             CONTACT: contact,
                         })
