@@ -386,7 +386,7 @@ def generate_dataset(
 ) -> Path:
     """Generate simulated grasp episodes and write them as a LeRobotDataset v3.0.
 
-    Needs ``mujoco`` and a headless OpenGL (``MUJOCO_GL=egl`` or ``osmesa``; picked
+    Needs ``mujoco`` and a headless OpenGL (EGL or OSMesa, chosen by zerotouch; picked
     right before the first render when unset).
 
     Args:
