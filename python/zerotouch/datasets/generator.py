@@ -19,8 +19,8 @@ pinch axis), capped below the object's compression limit:
 ``F = min(safety * m g / (2 mu) * (1 + lever_gain * |offset|), limit_fraction * limit)`` -- it
 depends on the (visible) object and grasp configuration, and on the (invisible) mass.
 
-Per frame the dataset stores the wrist-camera RGB image (headless ``mujoco.Renderer``,
-``MUJOCO_GL=egl`` or ``osmesa``), the state vector ``[closure, gx, gy, gz]``
+Per frame the dataset stores the wrist-camera RGB image (headless ``mujoco.Renderer``;
+EGL or OSMesa is chosen without a display), the state vector ``[closure, gx, gy, gz]``
 (``observation.state``), the wrench again as ``observation.environment_state``, the action ``[TCP target x, y, z, commanded closure]``, the
 gravity direction in the gripper frame, the left-pad wrench ``Fx..Mz`` in the sensor
 frame (compression negative) and the (18, 24, 3) deformation / (18, 24) contact maps
@@ -36,7 +36,6 @@ of the bottle near its end, and the water-filled bottle: a load shift).
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -235,12 +234,9 @@ def required_force(obj: Any, spec: EpisodeSpec, config: GeneratorConfig) -> floa
 
 def _ensure_gl() -> None:
     """Pick a headless OpenGL backend right before mujoco renders (never at import)."""
-    try:
-        from zerotouch._rendering import ensure_gl_backend  # type: ignore[import-not-found]
-    except ImportError:
-        os.environ.setdefault("MUJOCO_GL", "egl")
-    else:
-        ensure_gl_backend()
+    from zerotouch._rendering import ensure_gl_backend
+
+    ensure_gl_backend()
 
 
 class _Recorder:
@@ -390,7 +386,7 @@ def generate_dataset(
 ) -> Path:
     """Generate simulated grasp episodes and write them as a LeRobotDataset v3.0.
 
-    Needs ``mujoco`` and a headless OpenGL (``MUJOCO_GL=egl`` or ``osmesa``; picked
+    Needs ``mujoco`` and a headless OpenGL (EGL or OSMesa, chosen by zerotouch; picked
     right before the first render when unset).
 
     Args:
