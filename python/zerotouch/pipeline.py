@@ -31,17 +31,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from zerotouch import _core
 from zerotouch.plotting import demo_figures
 from zerotouch.report import demo_report_markdown
 
 if TYPE_CHECKING:
     from zerotouch._core import ContactDecoder
 
-__all__ = ["DEMO_VARIANTS", "decoder_normalization", "run_pipeline_demo", "predict_dataset"]
+__all__ = ["DEMO_VARIANTS", "run_pipeline_demo", "predict_dataset"]
 
-# The five decoder variants in SPEC order (first = baseline).
-# TODO(merge): replace with zerotouch._core.VARIANTS once it exists on main.
-DEMO_VARIANTS = ("state_only", "pooled_rgb", "attention_film", "tactile_map", "full")
+DEMO_VARIANTS: tuple[str, ...] = _core.VARIANTS
 """Ablation rows in the paper's order (first = baseline)."""
 
 _ROW_NAMES = {
@@ -58,46 +57,6 @@ def _bar(total: int, desc: str, enabled: bool) -> Any:
 
     return tqdm(total=total, desc=desc, disable=not enabled, leave=True)
 
-
-def decoder_normalization(decoder: ContactDecoder, path: str | Path) -> dict[str, NDArray[np.float32]]:
-    """The normalization statistics of a loaded decoder (incl. ``deform_scale``).
-
-    Uses ``ContactDecoder.normalization``.
-
-    Args:
-        decoder: the loaded decoder.
-        path: its checkpoint file (read only by the fallback below).
-
-    Returns:
-        ``state_mean state_std wrench_mean wrench_std fstar_mean fstar_std deform_scale``.
-    """
-    norm = getattr(decoder, "normalization", None)
-    if norm is not None:
-        return {k: np.asarray(v, np.float32) for k, v in dict(norm).items()}
-    return _normalization_from_header(path)  # TODO(merge): delete with _normalization_from_header
-
-
-def _normalization_from_header(path: str | Path) -> dict[str, NDArray[np.float32]]:
-    """Fallback until ``ContactDecoder.normalization`` exists: read the ``norm.*`` tensors.
-
-    TODO(merge): delete once ``ContactDecoder.normalization`` is on main.
-    """
-    with open(path, "rb") as f:
-        n = int.from_bytes(f.read(8), "little")
-        header = json.loads(f.read(n))
-        out = {}
-        for name, meta in header.items():
-            if not name.startswith("norm."):
-                continue
-            start, end = meta["data_offsets"]
-            f.seek(8 + n + start)
-            raw = f.read(end - start)
-            if meta["dtype"] == "BF16":
-                arr = (np.frombuffer(raw, "<u2").astype(np.uint32) << 16).view(np.float32)
-            else:
-                arr = np.frombuffer(raw, {"F32": "<f4", "F16": "<f2"}[meta["dtype"]]).astype(np.float32)
-            out[name.removeprefix("norm.")] = arr.reshape(meta["shape"])
-    return out
 
 
 def predict_dataset(
@@ -205,7 +164,7 @@ def run_pipeline_demo(
     for v, path in paths.items():
         dec = zerotouch.ContactDecoder.load(str(path))
         preds[v] = predict_dataset(dec, visual, ds.gripper, ds.gravity)
-        deform_scale[v] = decoder_normalization(dec, path)["deform_scale"]
+        deform_scale[v] = dec.normalization["deform_scale"]
         if "deformation" in preds[v]:  # normalized units -> sensor units (mm)
             preds[v]["deformation"] = preds[v]["deformation"] * deform_scale[v]
         bar.update(1)

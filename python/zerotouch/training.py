@@ -169,8 +169,7 @@ def fstar_targets(ds: GraspDataset) -> tuple[NDArray[np.float32], NDArray[np.boo
 
     success = ds.episode_values("success").astype(bool) if "success" in ds.episodes.columns else None
     lab = zl.extract_fstar(ds.fz, ds.gripper, ds.episode_index, success=success)
-    lut = {int(e): (float(f) if ok else np.nan) for e, f, ok in zip(lab.episode, lab.fstar, lab.eligible)}
-    fstar = np.array([lut[int(e)] for e in ds.episode_index], dtype=np.float32)
+    fstar = np.asarray(lab.per_frame(ds.episode_index), dtype=np.float32)
     mask = np.asarray(zl.precontact_mask(ds.fz, ds.episode_index), dtype=bool) & np.isfinite(fstar)
     return fstar, mask, lab
 

@@ -53,19 +53,6 @@ def predict_frames(decoder: Any, visual: NDArray[Any], gripper: NDArray[Any], gr
     return {k: np.concatenate(v) for k, v in out.items()}
 
 
-def _deform_scale(decoder: Any, path: Path | None) -> NDArray[np.float32]:
-    """The checkpoint's ``norm.deform_scale`` (``ContactDecoder.normalization`` when
-    the core has it, else read from the safetensors file)."""
-    norm = getattr(decoder, "normalization", None)
-    if norm is not None:
-        return np.asarray(norm["deform_scale"], np.float32)
-    if path is None:
-        raise InvalidInputError("model: expected a checkpoint path to read norm.deform_scale, found a loaded decoder")
-    from safetensors import safe_open
-
-    with safe_open(str(path), framework="np") as f:
-        return np.asarray(f.get_tensor("norm.deform_scale"), np.float32)
-
 
 def split_inputs(ds: Any, decoder: Any, path: Path | None = None) -> dict[str, Any]:
     """Per-frame arrays :func:`zerotouch.report.evaluate_split` needs for ``ds``."""
@@ -78,7 +65,7 @@ def split_inputs(ds: Any, decoder: Any, path: Path | None = None) -> dict[str, A
         "fstar_pred": pred["fstar"], "fstar_reference": data.fstar, "fz": data.wrench[:, 2],
     }
     if "deformation" in pred and ds.deformation is not None:
-        scale = _deform_scale(decoder, path)
+        scale = np.asarray(decoder.normalization["deform_scale"], np.float32)
         kw.update(deformation_pred=pred["deformation"] * scale, deformation_target=ds.deformation, deformation_scale=scale)
     return kw
 
