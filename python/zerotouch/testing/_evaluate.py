@@ -102,14 +102,13 @@ def _get(pred: Any, key: str) -> Any:
 def _decoder_predictions(model: Any, data: Any, tokens: Any) -> tuple[dict[str, np.ndarray], Any]:
     """Run a ContactDecoder (or a checkpoint path / bundled variant name) over a GraspDataset."""
     import zerotouch
-    from zerotouch.pipeline import checkpoint_tensor, predict_dataset
+    from zerotouch.pipeline import predict_dataset
 
     scale = None
     if isinstance(model, str | os.PathLike):
         name = os.fspath(model)
         path = Path(name) if os.sep in name or name.endswith(".safetensors") else zerotouch.default_checkpoint_path(name)
         model = zerotouch.ContactDecoder.load(str(path))
-        scale = checkpoint_tensor(path, "norm.deform_scale")
     if not hasattr(data, "images") or not getattr(data, "has_images", False):
         raise InvalidInputError(
             f"dataset: expected wrist images to run a ContactDecoder (a GraspDataset), found {type(data).__name__}"
