@@ -8,10 +8,12 @@
 //! - [`metrics`]: the paper's episode-level offline metrics.
 //! - [`control`]: the grasp-termination controller.
 //! - [`model`]: the ContactDecoder forward pass and checkpoint loader.
+//! - [`kernels`]: fp32 / bf16 (AVX512-BF16, AMX) GEMM and attention kernels.
 
 pub mod control;
 pub mod episodes;
 pub mod error;
+pub mod kernels;
 pub mod labels;
 pub mod metrics;
 pub mod model;

@@ -237,7 +237,7 @@ impl Config {
             if self.depth == 0 {
                 return Err(bad("depth", "at least 1 block for an attention variant", 0));
             }
-            if self.dim % self.heads != 0 {
+            if !self.dim.is_multiple_of(self.heads) {
                 return Err(bad(
                     "heads",
                     format!("a divisor of dim = {}", self.dim),
@@ -253,7 +253,7 @@ impl Config {
                 ));
             }
         }
-        if v.has_dense_head() && self.dim % 2 != 0 {
+        if v.has_dense_head() && !self.dim.is_multiple_of(2) {
             return Err(bad(
                 "dim",
                 "an even dim (the dense head has dim / 2 hidden units)",

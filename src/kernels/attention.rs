@@ -1,0 +1,236 @@
+//! Multi-head attention `softmax(q k^T / sqrt(dh)) v` on the GEMM kernels.
+//!
+//! Per head, the keys and values are packed once for the kernel in use; the
+//! queries are then processed in blocks of [`BLOCK`] rows: logits of the block
+//! (fp32), softmax in place (fp32), product with the values, written straight
+//! into the head's columns of `out`. The full `rows x keys` score matrix is
+//! never materialised.
+
+use std::cell::RefCell;
+
+use super::{gemm, KernelPath, PackedWeight};
+
+/// Query rows per block (the block's scores stay in L1/L2).
+const BLOCK: usize = 64;
+
+/// A row-major matrix with a row stride; head `h` uses columns
+/// `h * dh .. (h + 1) * dh` of each row.
+#[derive(Debug, Clone, Copy)]
+pub struct AttnInput<'a> {
+    pub data: &'a [f32],
+    pub stride: usize,
+}
+
+struct Scratch {
+    path: KernelPath,
+    keys: PackedWeight,
+    values: PackedWeight,
+    scores: Vec<f32>,
+}
+
+thread_local! {
+    static SCRATCH: RefCell<Option<Scratch>> = const { RefCell::new(None) };
+}
+
+/// Attention of `rows` queries over `keys` keys with `heads` heads of width
+/// `dim / heads`, `out` `rows x dim` (row-major). With `map` (`rows x keys`), the
+/// attention weights averaged over heads are written there.
+///
+/// Panics when a slice is too short for the shapes or `dim % heads != 0`.
+#[allow(clippy::too_many_arguments)]
+pub fn attention(
+    path: KernelPath,
+    q: AttnInput<'_>,
+    k: AttnInput<'_>,
+    v: AttnInput<'_>,
+    rows: usize,
+    keys: usize,
+    heads: usize,
+    dim: usize,
+    out: &mut [f32],
+    mut map: Option<&mut [f32]>,
+) {
+    assert!(
+        heads > 0 && dim.is_multiple_of(heads),
+        "attention: dim {dim} heads {heads}"
+    );
+    if rows == 0 {
+        return;
+    }
+    assert!(keys > 0, "attention: no keys");
+    let dh = dim / heads;
+    for (name, m, r) in [("q", &q, rows), ("k", &k, keys), ("v", &v, keys)] {
+        assert!(
+            m.stride >= dim && m.data.len() >= (r - 1) * m.stride + dim,
+            "attention: {name} too short"
+        );
+    }
+    assert!(out.len() >= rows * dim, "attention: out too short");
+    if let Some(m) = map.as_deref_mut() {
+        assert!(m.len() >= rows * keys, "attention: map too short");
+        m[..rows * keys].fill(0.0);
+    }
+    let scale = 1.0 / (dh as f32).sqrt();
+    SCRATCH.with(|s| {
+        let mut s = s.borrow_mut();
+        if s.as_ref().is_none_or(|s| s.path != path) {
+            *s = Some(Scratch {
+                path,
+                keys: PackedWeight::empty(path),
+                values: PackedWeight::empty(path),
+                scores: Vec::new(),
+            });
+        }
+        let s = s.as_mut().expect("scratch just set");
+        let block = BLOCK.min(rows);
+        if s.scores.len() < block * keys {
+            s.scores.resize(block * keys, 0.0);
+        }
+        for h in 0..heads {
+            let c = h * dh;
+            // logits = q_h k_h^T: k_h is a weight `keys x dh`;
+            // out_h = p v_h: v_h is `W^T` (`keys x dh`).
+            s.keys.repack_weight(&k.data[c..], keys, dh, k.stride);
+            s.values.repack_weight_t(&v.data[c..], keys, dh, v.stride);
+            for r0 in (0..rows).step_by(BLOCK) {
+                let br = BLOCK.min(rows - r0);
+                let scores = &mut s.scores[..br * keys];
+                gemm(
+                    &q.data[r0 * q.stride + c..],
+                    q.stride,
+                    br,
+                    &s.keys,
+                    scale,
+                    None,
+                    scores,
+                    keys,
+                    false,
+                );
+                softmax_rows(scores, keys);
+                if let Some(m) = map.as_deref_mut() {
+                    let inv = 1.0 / heads as f32;
+                    for (d, p) in m[r0 * keys..(r0 + br) * keys].iter_mut().zip(&*scores) {
+                        *d += p * inv;
+                    }
+                }
+                gemm(
+                    scores,
+                    keys,
+                    br,
+                    &s.values,
+                    1.0,
+                    None,
+                    &mut out[r0 * dim + c..],
+                    dim,
+                    false,
+                );
+            }
+        }
+    });
+}
+
+/// Softmax of each `width`-long row in place (max subtracted; weights below
+/// `e^-60` of the largest flushed to zero).
+pub fn softmax_rows(x: &mut [f32], width: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if super::avx512::f32_available() {
+        for row in x.chunks_exact_mut(width) {
+            // SAFETY: AVX-512F is available (checked above).
+            unsafe { simd::softmax_row(row) };
+        }
+        return;
+    }
+    for row in x.chunks_exact_mut(width) {
+        let m = row.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
+        let mut sum = 0.0;
+        for v in row.iter_mut() {
+            let z = *v - m;
+            *v = if z < -60.0 { 0.0 } else { z.exp() };
+            sum += *v;
+        }
+        let inv = 1.0 / sum;
+        row.iter_mut().for_each(|v| *v *= inv);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod simd {
+    use std::arch::x86_64::*;
+
+    /// `exp(x)` for `x <= 0` (inputs below -60 give 0): `2^n * p(r)` with
+    /// `x = n ln 2 + r`, `|r| <= ln 2 / 2`, `p` the degree-7 Taylor polynomial
+    /// (relative error < 3e-7).
+    #[inline(always)]
+    unsafe fn exp_neg(x: __m512) -> __m512 {
+        let flush = _mm512_cmp_ps_mask(x, _mm512_set1_ps(-60.0), _CMP_LT_OQ);
+        let n = _mm512_roundscale_ps(
+            _mm512_mul_ps(x, _mm512_set1_ps(std::f32::consts::LOG2_E)),
+            _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC,
+        );
+        let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693_359_4), x);
+        let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(-2.121_944_4e-4), r);
+        let mut p = _mm512_set1_ps(1.0 / 5040.0);
+        for c in [
+            1.0 / 720.0,
+            1.0 / 120.0,
+            1.0 / 24.0,
+            1.0 / 6.0,
+            0.5,
+            1.0,
+            1.0,
+        ] {
+            p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(c));
+        }
+        _mm512_maskz_mov_ps(!flush, _mm512_scalef_ps(p, n))
+    }
+
+    /// # Safety
+    /// AVX-512F available.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn softmax_row(row: &mut [f32]) {
+        let n = row.len();
+        let p = row.as_mut_ptr();
+        let tail = n % 16;
+        let tmask: __mmask16 = ((1u32 << tail) - 1) as __mmask16;
+        let full = n - tail;
+        // SAFETY (all blocks below): full vectors at `i + 16 <= full <= n`;
+        // the tail is masked (masked lanes are not accessed).
+        let mut mx = _mm512_set1_ps(f32::NEG_INFINITY);
+        for i in (0..full).step_by(16) {
+            mx = _mm512_max_ps(mx, unsafe { _mm512_loadu_ps(p.add(i)) });
+        }
+        if tail > 0 {
+            let t = unsafe {
+                _mm512_mask_loadu_ps(_mm512_set1_ps(f32::NEG_INFINITY), tmask, p.add(full))
+            };
+            mx = _mm512_max_ps(mx, t);
+        }
+        let m = _mm512_set1_ps(_mm512_reduce_max_ps(mx));
+        let mut sum = _mm512_setzero_ps();
+        for i in (0..full).step_by(16) {
+            unsafe {
+                let e = exp_neg(_mm512_sub_ps(_mm512_loadu_ps(p.add(i)), m));
+                sum = _mm512_add_ps(sum, e);
+                _mm512_storeu_ps(p.add(i), e);
+            }
+        }
+        if tail > 0 {
+            unsafe {
+                let e = exp_neg(_mm512_sub_ps(_mm512_maskz_loadu_ps(tmask, p.add(full)), m));
+                let e = _mm512_maskz_mov_ps(tmask, e);
+                sum = _mm512_add_ps(sum, e);
+                _mm512_mask_storeu_ps(p.add(full), tmask, e);
+            }
+        }
+        let inv = _mm512_set1_ps(1.0 / _mm512_reduce_add_ps(sum));
+        for i in (0..full).step_by(16) {
+            unsafe { _mm512_storeu_ps(p.add(i), _mm512_mul_ps(_mm512_loadu_ps(p.add(i)), inv)) };
+        }
+        if tail > 0 {
+            unsafe {
+                let v = _mm512_maskz_loadu_ps(tmask, p.add(full));
+                _mm512_mask_storeu_ps(p.add(full), tmask, _mm512_mul_ps(v, inv));
+            }
+        }
+    }
+}

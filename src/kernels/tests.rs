@@ -1,0 +1,342 @@
+use proptest::prelude::*;
+
+use super::*;
+
+fn paths() -> Vec<KernelPath> {
+    KernelPath::ALL
+        .into_iter()
+        .filter(|p| p.available())
+        .collect()
+}
+
+fn data(len: usize, seed: u64) -> Vec<f32> {
+    // xorshift values in [-1, 1)
+    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    (0..len)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            ((s >> 41) as f32 / (1u64 << 23) as f32) * 2.0 - 1.0
+        })
+        .collect()
+}
+
+fn round(v: &[f32]) -> Vec<f32> {
+    v.iter().map(|&x| bf16_to_f32(f32_to_bf16(x))).collect()
+}
+
+/// `alpha * x W^T + b (+ c0)` in f64, `W` `n x k` row-major, strided x and out.
+#[allow(clippy::too_many_arguments)]
+fn reference(
+    x: &[f32],
+    lda: usize,
+    m: usize,
+    w: &[f32],
+    n: usize,
+    k: usize,
+    alpha: f32,
+    bias: Option<&[f32]>,
+    c0: &[f32],
+    ldc: usize,
+    accumulate: bool,
+) -> (Vec<f64>, Vec<f64>) {
+    let mut out: Vec<f64> = c0.iter().map(|&v| v as f64).collect();
+    let mut mag = vec![0.0; out.len()];
+    for i in 0..m {
+        for j in 0..n {
+            let mut s = 0.0f64;
+            let mut a = 0.0f64;
+            for p in 0..k {
+                let t = x[i * lda + p] as f64 * w[j * k + p] as f64;
+                s += t;
+                a += t.abs();
+            }
+            let mut v = alpha as f64 * s + bias.map_or(0.0, |b| b[j] as f64);
+            if accumulate {
+                v += c0[i * ldc + j] as f64;
+            }
+            out[i * ldc + j] = v;
+            mag[i * ldc + j] = alpha.abs() as f64 * a + 1.0;
+        }
+    }
+    (out, mag)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn check_case(
+    path: KernelPath,
+    m: usize,
+    n: usize,
+    k: usize,
+    pad_a: usize,
+    pad_c: usize,
+    alpha: f32,
+    with_bias: bool,
+    accumulate: bool,
+    seed: u64,
+) {
+    let (lda, ldc) = (k + pad_a, n + pad_c);
+    let x = data((m - 1) * lda + k, seed);
+    let w = data(n * k, seed + 1);
+    let b = data(n, seed + 2);
+    let c0 = data((m - 1) * ldc + n, seed + 3);
+    let bias = with_bias.then_some(&b[..]);
+    let packed = PackedWeight::from_weight(&w, n, k, path);
+    let mut out = c0.clone();
+    gemm(&x, lda, m, &packed, alpha, bias, &mut out, ldc, accumulate);
+    // bf16 paths: the reference takes the bf16-rounded operands, so only the
+    // fp32 summation order differs.
+    let (xr, wr) = if path.is_bf16() {
+        (round(&x), round(&w))
+    } else {
+        (x.clone(), w.clone())
+    };
+    let (want, mag) = reference(&xr, lda, m, &wr, n, k, alpha, bias, &c0, ldc, accumulate);
+    for i in 0..out.len() {
+        let in_row = i % ldc < n;
+        if !in_row {
+            assert_eq!(out[i], c0[i], "{path}: padding column {i} written");
+            continue;
+        }
+        let err = (out[i] as f64 - want[i]).abs();
+        assert!(
+            err <= 2e-6 * mag[i] * (k as f64).sqrt().max(1.0),
+            "{path} m {m} n {n} k {k}: out[{i}] = {} want {} (err {err})",
+            out[i],
+            want[i]
+        );
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+
+    #[test]
+    fn gemm_matches_f64_reference_on_odd_shapes(
+        m in 1usize..70,
+        n in 1usize..70,
+        k in 1usize..90,
+        pad_a in 0usize..3,
+        pad_c in 0usize..3,
+        alpha in prop_oneof![Just(1.0f32), -2.0f32..2.0],
+        with_bias: bool,
+        accumulate: bool,
+        seed in 0u64..1000,
+    ) {
+        for path in paths() {
+            check_case(path, m, n, k, pad_a, pad_c, alpha, with_bias, accumulate, seed);
+        }
+    }
+}
+
+#[test]
+fn gemm_at_the_decoder_shapes_and_m_1() {
+    for path in paths() {
+        for (m, n, k) in [
+            (1, 256, 256),
+            (1, 6, 256),
+            (433, 256, 256),
+            (40, 1024, 256),
+            (37, 256, 1024),
+            (33, 4, 128),
+        ] {
+            check_case(path, m, n, k, 0, 0, 1.0, true, false, 7);
+        }
+    }
+}
+
+#[test]
+fn bf16_paths_agree_with_each_other_and_with_fp32() {
+    let (m, n, k) = (75, 97, 300);
+    let x = data(m * k, 11);
+    let w = data(n * k, 12);
+    let b = data(n, 13);
+    let mut outs = Vec::new();
+    for path in paths() {
+        let packed = PackedWeight::from_weight(&w, n, k, path);
+        let mut out = vec![0.0; m * n];
+        linear(&x, m, &packed, &b, &mut out, false);
+        outs.push((path, out));
+    }
+    let fp32 = &outs
+        .iter()
+        .find(|(p, _)| !p.is_bf16())
+        .expect("an fp32 path")
+        .1;
+    let scale = fp32.iter().fold(0.0f32, |a, v| a.max(v.abs()));
+    for (path, out) in &outs {
+        // bf16 rounding of both operands: relative error ~2^-8 per product,
+        // averaging out over k = 300 terms.
+        let tol = if path.is_bf16() {
+            2e-2 * scale
+        } else {
+            1e-5 * scale
+        };
+        for (a, b) in out.iter().zip(fp32) {
+            assert!((a - b).abs() <= tol, "{path}: {a} vs fp32 {b}");
+        }
+    }
+    // AMX against AVX512-BF16: the same bf16 products, summed in other orders.
+    let amx = outs.iter().find(|(p, _)| *p == KernelPath::AmxBf16);
+    let avx = outs.iter().find(|(p, _)| *p == KernelPath::Avx512Bf16);
+    if let (Some((_, a)), Some((_, b))) = (amx, avx) {
+        for (x, y) in a.iter().zip(b) {
+            assert!((x - y).abs() <= 1e-5 * scale, "amx {x} vs avx512-bf16 {y}");
+        }
+    }
+}
+
+#[test]
+fn this_cpu_runs_amx_when_it_advertises_it() {
+    // On a CPU with amx_bf16 in /proc/cpuinfo the AMX path must be enabled
+    // (the arch_prctl request must succeed); elsewhere nothing is claimed.
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    if cpuinfo.contains(" amx_bf16") && cpuinfo.contains(" amx_tile") {
+        assert!(KernelPath::AmxBf16.available());
+        assert_eq!(
+            KernelPath::select(Precision::Bf16),
+            (KernelPath::AmxBf16, false)
+        );
+    }
+    if cpuinfo.contains(" avx512_bf16") {
+        assert!(KernelPath::Avx512Bf16.available());
+    }
+    let (fp32, fell_back) = KernelPath::select(Precision::Fp32);
+    assert!(!fp32.is_bf16() && !fell_back);
+}
+
+#[test]
+fn bf16_rounding_by_hand() {
+    // 1 + 2^-8 is halfway between bf16 1.0 (0x3F80) and 1 + 2^-7 (0x3F81):
+    // ties go to the even mantissa, 0x3F80.
+    assert_eq!(f32_to_bf16(1.0 + 1.0 / 256.0), 0x3F80);
+    // 1 + 3 * 2^-8 is halfway between 0x3F81 and 0x3F82: even is 0x3F82.
+    assert_eq!(f32_to_bf16(1.0 + 3.0 / 256.0), 0x3F82);
+    // Just above the halfway point rounds up.
+    assert_eq!(f32_to_bf16(f32::from_bits(0x3F80_8001)), 0x3F81);
+    // Just below rounds down.
+    assert_eq!(f32_to_bf16(f32::from_bits(0x3F80_7FFF)), 0x3F80);
+    assert_eq!(f32_to_bf16(-2.0), 0xC000);
+    assert_eq!(f32_to_bf16(f32::INFINITY), 0x7F80);
+    // The largest finite value rounds up to infinity (as IEEE rounding does).
+    assert_eq!(f32_to_bf16(f32::MAX), 0x7F80);
+    assert!(bf16_to_f32(f32_to_bf16(f32::NAN)).is_nan());
+    assert_eq!(bf16_to_f32(0x3FC0), 1.5);
+}
+
+#[test]
+fn vector_rounding_matches_the_scalar_one() {
+    for len in [0usize, 1, 15, 16, 17, 31, 32, 33, 100] {
+        let mut src = data(len, len as u64);
+        src.iter_mut().enumerate().for_each(|(i, v)| {
+            // include exact ties
+            if i % 5 == 0 {
+                *v = f32::from_bits((v.to_bits() & 0xFFFF_0000) | 0x8000);
+            }
+        });
+        let mut dst = vec![0xFFFFu16; len + 7];
+        bf16::convert_row(&src, &mut dst);
+        for i in 0..len {
+            assert_eq!(dst[i], f32_to_bf16(src[i]), "len {len} i {i}");
+        }
+        assert!(dst[len..].iter().all(|&v| v == 0));
+    }
+}
+
+fn attention_reference(
+    q: &[f32],
+    kv: &[f32],
+    rows: usize,
+    keys: usize,
+    heads: usize,
+    dim: usize,
+) -> (Vec<f64>, Vec<f64>) {
+    // q: rows x dim; kv: keys x 2 dim (k then v)
+    let dh = dim / heads;
+    let mut out = vec![0.0; rows * dim];
+    let mut map = vec![0.0; rows * keys];
+    for h in 0..heads {
+        for i in 0..rows {
+            let logits: Vec<f64> = (0..keys)
+                .map(|j| {
+                    (0..dh)
+                        .map(|c| {
+                            q[i * dim + h * dh + c] as f64 * kv[j * 2 * dim + h * dh + c] as f64
+                        })
+                        .sum::<f64>()
+                        / (dh as f64).sqrt()
+                })
+                .collect();
+            let mx = logits.iter().cloned().fold(f64::MIN, f64::max);
+            let e: Vec<f64> = logits.iter().map(|l| (l - mx).exp()).collect();
+            let s: f64 = e.iter().sum();
+            for j in 0..keys {
+                map[i * keys + j] += e[j] / s / heads as f64;
+            }
+            for c in 0..dh {
+                out[i * dim + h * dh + c] = (0..keys)
+                    .map(|j| e[j] / s * kv[j * 2 * dim + dim + h * dh + c] as f64)
+                    .sum();
+            }
+        }
+    }
+    (out, map)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+
+    #[test]
+    fn attention_matches_f64_reference(
+        rows in 1usize..150,
+        keys in 1usize..90,
+        heads in 1usize..4,
+        dh in 1usize..40,
+        seed in 0u64..1000,
+    ) {
+        let dim = heads * dh;
+        let q: Vec<f32> = data(rows * dim, seed).iter().map(|v| v * 2.0).collect();
+        let kv: Vec<f32> = data(keys * 2 * dim, seed + 1).iter().map(|v| v * 2.0).collect();
+        for path in paths() {
+            let (qr, kvr) = if path.is_bf16() { (round(&q), round(&kv)) } else { (q.clone(), kv.clone()) };
+            let (want, want_map) = attention_reference(&qr, &kvr, rows, keys, heads, dim);
+            let mut out = vec![0.0; rows * dim];
+            let mut map = vec![0.0; rows * keys];
+            attention(
+                path,
+                AttnInput { data: &q, stride: dim },
+                AttnInput { data: &kv, stride: 2 * dim },
+                AttnInput { data: &kv[dim..], stride: 2 * dim },
+                rows, keys, heads, dim, &mut out, Some(&mut map),
+            );
+            // bf16: the softmax weights are rounded to bf16 before the product
+            // with the values (|v| <= 2): error <= 2 * 2^-9 relative per weight.
+            let tol = if path.is_bf16() { 1e-2 } else { 1e-5 };
+            for (a, b) in out.iter().zip(&want) {
+                prop_assert!((*a as f64 - b).abs() <= tol, "{} out {} want {}", path, a, b);
+            }
+            for (a, b) in map.iter().zip(&want_map) {
+                prop_assert!((*a as f64 - b).abs() <= 1e-4, "{} map {} want {}", path, a, b);
+            }
+        }
+    }
+}
+
+#[test]
+fn softmax_by_hand() {
+    for width in [1usize, 3, 16, 17, 40] {
+        let mut rows: Vec<f32> = (0..2 * width).map(|i| (i % 7) as f32 * 0.5).collect();
+        rows[width] = 1000.0;
+        let orig = rows.clone();
+        attention::softmax_rows(&mut rows, width);
+        for (r, o) in rows.chunks(width).zip(orig.chunks(width)) {
+            let mx = o.iter().cloned().fold(f32::MIN, f32::max) as f64;
+            let s: f64 = o.iter().map(|&v| (v as f64 - mx).exp()).sum();
+            for (a, b) in r.iter().zip(o) {
+                let want = (*b as f64 - mx).exp() / s;
+                assert!((*a as f64 - want).abs() < 1e-6, "{a} vs {want}");
+            }
+        }
+    }
+}
