@@ -2,9 +2,10 @@
 
 use super::checkpoint::VarBuilder;
 use super::config::{Config, Variant};
-use super::layers::{attention_rows, gelu_inplace, sigmoid, LayerNorm, Linear, Strided};
+use super::layers::{attention_rows_on, gelu_inplace, sigmoid, LayerNorm, Linear, Strided};
 use super::workspace::{none, sized, Exec, Workspace};
 use crate::error::Result;
+use crate::kernels::KernelPath;
 
 fn linear(vb: &VarBuilder<'_, '_>, outputs: usize, inputs: usize) -> Result<Linear> {
     let weight = vb.get("weight", &[outputs, inputs])?;
@@ -131,7 +132,19 @@ impl Block {
                 stride: 3 * d,
             },
         );
-        mha(exec, q, k, v, t, t, heads, o, scores, None);
+        mha(
+            exec,
+            self.qkv.kernel(),
+            q,
+            k,
+            v,
+            t,
+            t,
+            heads,
+            o,
+            scores,
+            None,
+        );
         linear_residual(exec, &self.self_proj, o, t, x);
     }
 
@@ -174,6 +187,7 @@ impl Block {
         );
         mha(
             exec,
+            self.cross_kv.kernel(),
             Strided { data: q, stride: d },
             k,
             v,
@@ -250,6 +264,7 @@ fn linear_residual(exec: Exec, lin: &Linear, input: &[f32], rows: usize, x: &mut
 #[allow(clippy::too_many_arguments)]
 fn mha(
     exec: Exec,
+    path: KernelPath,
     q: Strided<'_>,
     k: Strided<'_>,
     v: Strided<'_>,
@@ -272,7 +287,7 @@ fn mha(
         (map, map_width),
         |r, out, scores, map| {
             let map = (!map.is_empty()).then_some(map);
-            attention_rows(q, k, v, r.start, r.len(), n, heads, out, scores, map)
+            attention_rows_on(path, q, k, v, r.start, r.len(), n, heads, out, scores, map)
         },
     );
 }

@@ -9,6 +9,8 @@
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
+use crate::kernels::{self, AttnInput, KernelPath, PackedWeight};
+
 /// `erf(x)` in single precision: a rational minimax approximation on [-4, 4]
 /// (erf is +-1 in f32 beyond), absolute error below 2e-7.
 #[inline(always)]
@@ -202,6 +204,8 @@ pub struct Linear {
     pub bias: Vec<f32>,
     pub inputs: usize,
     pub outputs: usize,
+    /// The weight packed for a [`crate::kernels`] path; `None`: faer on `weight_t`.
+    pub packed: Option<PackedWeight>,
 }
 
 impl Linear {
@@ -218,12 +222,37 @@ impl Linear {
             bias,
             inputs,
             outputs,
+            packed: None,
         }
+    }
+
+    /// Run the products on `path` (packing the weight once for it).
+    pub fn set_kernel(&mut self, path: KernelPath) {
+        self.packed = (path != KernelPath::Fp32Faer).then(|| {
+            PackedWeight::from_weight_t(
+                &self.weight_t,
+                self.inputs,
+                self.outputs,
+                self.outputs,
+                path,
+            )
+        });
+    }
+
+    /// The kernel path the products run on.
+    pub fn kernel(&self) -> KernelPath {
+        self.packed
+            .as_ref()
+            .map_or(KernelPath::Fp32Faer, PackedWeight::path)
     }
 
     /// `out = x W^T + b` (or `out += x W^T + b` with `residual`) for `rows` rows.
     pub fn forward(&self, x: &[f32], rows: usize, out: &mut [f32], residual: bool) {
         let (k, n) = (self.inputs, self.outputs);
+        if let Some(packed) = &self.packed {
+            kernels::linear(&x[..rows * k], rows, packed, &self.bias, out, residual);
+            return;
+        }
         let out = &mut out[..rows * n];
         for row in out.chunks_exact_mut(n) {
             if residual {
@@ -285,6 +314,50 @@ impl<'a> Strided<'a> {
             self.stride,
         )
     }
+}
+
+/// [`attention_rows`] on a kernel path: `Fp32Faer` runs [`attention_rows`]
+/// itself; the other paths run [`kernels::attention`] (query blocks, no full
+/// score matrix; `scores` is then unused).
+#[allow(clippy::too_many_arguments)]
+pub fn attention_rows_on(
+    path: KernelPath,
+    q: Strided<'_>,
+    k: Strided<'_>,
+    v: Strided<'_>,
+    row0: usize,
+    rows: usize,
+    keys: usize,
+    heads: usize,
+    out: &mut [f32],
+    scores: &mut [f32],
+    map: Option<&mut [f32]>,
+) {
+    if path == KernelPath::Fp32Faer {
+        return attention_rows(q, k, v, row0, rows, keys, heads, out, scores, map);
+    }
+    if rows == 0 {
+        return;
+    }
+    let dim = out.len() / rows.max(1);
+    fn input(s: Strided<'_>, row: usize) -> AttnInput<'_> {
+        AttnInput {
+            data: &s.data[row * s.stride..],
+            stride: s.stride,
+        }
+    }
+    kernels::attention(
+        path,
+        input(q, row0),
+        input(k, 0),
+        input(v, 0),
+        rows,
+        keys,
+        heads,
+        dim,
+        out,
+        map,
+    );
 }
 
 /// Multi-head attention for the query rows `row0 .. row0 + rows`:

@@ -18,6 +18,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod forward;
 pub mod layers;
+mod precision;
 pub mod workspace;
 
 use std::path::Path;

@@ -758,3 +758,81 @@ proptest! {
         let _ = check_checkpoint(&bytes);
     }
 }
+
+// ------------------------------------------------------------ kernel paths ---
+
+/// Every kernel path this CPU runs against the naive f64 reference: fp32 paths
+/// within the fp32 tolerance, bf16 paths within 1% of the range of each output
+/// (the bf16 accuracy gate).
+#[test]
+fn every_kernel_path_matches_the_reference() {
+    use crate::kernels::{KernelPath, Precision};
+    // (pooled_rgb's mean over random tokens leaves its F* with a range too
+    // narrow for a relative gate; its linears are covered by the kernel tests.)
+    for (k, variant) in [Variant::Full, Variant::AttentionFilm, Variant::TactileMap]
+        .into_iter()
+        .enumerate()
+    {
+        let mut c = small_config(variant);
+        (c.dim, c.visual_dim, c.grid, c.latent_dim) = (48, 40, [5, 7], 33);
+        let seed = 70 + k as u64;
+        let tensors = random_tensors(&c, seed);
+        let bytes = to_bytes(&tensors, Some(&config_json(&c)), Dtype::F32);
+        let mut decoder = ContactDecoder::from_bytes(&bytes, Some(2)).unwrap();
+        assert_eq!(decoder.kernel(), KernelPath::Fp32Faer);
+        let (batch, tokens) = (16, 37);
+        let mut rng = Rng(seed + 1);
+        let visual = Array3::from_shape_fn((batch, tokens, c.visual_dim), |_| rng.normal_ish(1.0));
+        let gripper = Array2::from_shape_fn((batch, c.state_dim), |_| rng.normal_ish(1.0));
+        let gravity = Array2::from_shape_fn((batch, 3), |_| rng.normal_ish(1.0) + 0.1);
+        let mut want_wrench = Vec::new();
+        let mut want_fstar = Vec::new();
+        let mut want_deform = Vec::new();
+        for b in 0..batch {
+            let vis: Vec<Vec<f64>> = (0..tokens)
+                .map(|n| {
+                    (0..c.visual_dim)
+                        .map(|i| visual[[b, n, i]] as f64)
+                        .collect()
+                })
+                .collect();
+            let grip: Vec<f64> = gripper.row(b).iter().map(|&v| v as f64).collect();
+            let grav: Vec<f64> = gravity.row(b).iter().map(|&v| v as f64).collect();
+            let want = forward_ref(&tensors, &c, &vis, &grip, &grav);
+            want_wrench.extend(want.wrench);
+            want_fstar.push(want.fstar);
+            want_deform.extend(want.deformation.unwrap_or_default());
+        }
+        let range = |v: &[f64]| {
+            v.iter().cloned().fold(f64::MIN, f64::max) - v.iter().cloned().fold(f64::MAX, f64::min)
+        };
+        for path in KernelPath::ALL.into_iter().filter(|p| p.available()) {
+            decoder.set_kernel(path);
+            assert_eq!(decoder.kernel(), path);
+            assert_eq!(decoder.precision() == Precision::Bf16, path.is_bf16());
+            let out = decoder
+                .predict(visual.view(), gripper.view(), gravity.view(), false)
+                .unwrap();
+            let check = |what: &str, got: &[f32], want: &[f64]| {
+                assert_eq!(got.len(), want.len(), "{what}");
+                let gate = 0.01 * range(want);
+                for (g, w) in got.iter().zip(want) {
+                    if path.is_bf16() {
+                        let err = (*g as f64 - w).abs();
+                        assert!(
+                            err <= gate,
+                            "{path} {what}: got {g}, want {w} (gate {gate})"
+                        );
+                    } else {
+                        assert_close(&format!("{path} {what}"), *g, *w);
+                    }
+                }
+            };
+            check("wrench", out.wrench.as_slice().unwrap(), &want_wrench);
+            check("fstar", out.fstar.as_slice().unwrap(), &want_fstar);
+            if let Some(d) = &out.deformation {
+                check("deformation", d.as_slice().unwrap(), &want_deform);
+            }
+        }
+    }
+}
