@@ -117,7 +117,16 @@ class ContactDecoder:
     """The FiLM-conditioned cross-attention ContactDecoder (Rust inference)."""
 
     @staticmethod
-    def load(path: str | os.PathLike[str], *, num_threads: int | None = None) -> ContactDecoder: ...
+    def load(
+        path: str | os.PathLike[str],
+        *,
+        num_threads: int | None = None,
+        precision: str = "fp32",
+    ) -> ContactDecoder: ...
+    @property
+    def kernel(self) -> str: ...
+    @property
+    def precision(self) -> str: ...
     @property
     def config(self) -> dict[str, Any]: ...
     @property

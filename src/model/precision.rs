@@ -1,5 +1,8 @@
-//! Running a loaded decoder in fp32 or bf16: every `Linear` is packed for the
-//! chosen [`KernelPath`], and the attention runs on the same path.
+//! Running a loaded decoder in fp32 or bf16: the token-wise `Linear`s are
+//! packed for the chosen [`KernelPath`], and the attention runs on the same
+//! path. The per-sample vector layers (state MLP, FiLM, latent and output
+//! heads: one row each, memory-bound) stay in fp32 when the model has visual
+//! tokens: bf16 would save nothing there, and their error is not averaged out.
 
 use super::forward::{AttentionDecoder, Block, Model};
 use super::ContactDecoder;
@@ -22,8 +25,8 @@ impl Block {
 }
 
 impl AttentionDecoder {
-    fn set_kernel(&mut self, path: KernelPath) {
-        self.film.set_kernel(path);
+    fn set_kernel(&mut self, path: KernelPath, vector_path: KernelPath) {
+        self.film.set_kernel(vector_path);
         for block in &mut self.blocks {
             block.set_kernel(path);
         }
@@ -35,9 +38,14 @@ impl AttentionDecoder {
 }
 
 impl Model {
-    /// Pack every weight for `path` (the load-time constants, block 0's
+    /// Pack the weights for `path` (the load-time constants, block 0's
     /// self-attention output and queries, stay as computed in fp32).
     pub fn set_kernel(&mut self, path: KernelPath) {
+        let vector_path = if path.is_bf16() && self.vis_proj.is_some() {
+            KernelPath::select(Precision::Fp32).0
+        } else {
+            path
+        };
         for lin in [
             &mut self.state_fc0,
             &mut self.state_fc2,
@@ -45,19 +53,21 @@ impl Model {
             &mut self.wrench_head,
             &mut self.fstar_head,
         ] {
-            lin.set_kernel(path);
+            lin.set_kernel(vector_path);
         }
         if let Some(vis_proj) = &mut self.vis_proj {
             vis_proj.set_kernel(path);
         }
         if let Some(decoder) = &mut self.decoder {
-            decoder.set_kernel(path);
+            decoder.set_kernel(path, vector_path);
         }
     }
 
-    /// The kernel path the products run on.
+    /// The kernel path the token-wise products run on.
     pub fn kernel(&self) -> KernelPath {
-        self.latent.kernel()
+        self.vis_proj
+            .as_ref()
+            .map_or(self.latent.kernel(), |l| l.kernel())
     }
 }
 

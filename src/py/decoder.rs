@@ -9,6 +9,7 @@ use pyo3::types::{PyDict, PyList};
 
 use super::convert::{detach, f32_array};
 use crate::error::Error;
+use crate::kernels::Precision;
 use crate::model::{ContactDecoder as Decoder, Prediction as Outputs};
 
 /// The FiLM-conditioned cross-attention ContactDecoder (Rust inference).
@@ -106,6 +107,11 @@ impl PyContactDecoder {
     /// Args:
     ///     path: a ``.safetensors`` file (str or os.PathLike).
     ///     num_threads: threads used by :meth:`predict` (default: all cores).
+    ///     precision: ``"fp32"`` (default) or ``"bf16"``: bf16 weights and
+    ///         activations in the matrix products (fp32 accumulation, softmax,
+    ///         LayerNorm), on AMX tiles or AVX512-BF16, whichever the CPU has;
+    ///         without bf16 support it falls back to fp32 with a warning.
+    ///         :attr:`kernel` names the path in use.
     ///
     /// Returns:
     ///     The loaded ContactDecoder.
@@ -115,10 +121,47 @@ impl PyContactDecoder {
     ///     CheckpointError: the file is not a valid checkpoint; the message names
     ///         the tensor or config key and the expected versus found value.
     #[staticmethod]
-    #[pyo3(signature = (path, *, num_threads = None))]
-    fn load(py: Python<'_>, path: PathBuf, num_threads: Option<usize>) -> PyResult<Self> {
-        let inner = detach(py, || Decoder::load(&path, num_threads))?;
+    #[pyo3(signature = (path, *, num_threads = None, precision = "fp32"))]
+    fn load(
+        py: Python<'_>,
+        path: PathBuf,
+        num_threads: Option<usize>,
+        precision: &str,
+    ) -> PyResult<Self> {
+        let precision = Precision::parse(precision).ok_or_else(|| {
+            Error::invalid(
+                "precision",
+                "\"fp32\" or \"bf16\"",
+                format!("{precision:?}"),
+            )
+        })?;
+        let (inner, fell_back) = detach(py, || {
+            let mut inner = Decoder::load(&path, num_threads)?;
+            let fell_back = inner.set_precision(precision);
+            Ok::<_, Error>((inner, fell_back))
+        })?;
+        if fell_back {
+            PyErr::warn(
+                py,
+                &py.get_type::<pyo3::exceptions::PyRuntimeWarning>(),
+                c"precision=\"bf16\": this CPU has no AVX512-BF16 or AMX-BF16; running in fp32",
+                1,
+            )?;
+        }
         Ok(PyContactDecoder { inner })
+    }
+
+    /// The matrix-product kernel in use: ``"amx-bf16"``, ``"avx512-bf16"``,
+    /// ``"fp32-avx512"`` or ``"fp32-faer"``.
+    #[getter]
+    fn kernel(&self) -> &'static str {
+        self.inner.kernel().as_str()
+    }
+
+    /// The precision of the matrix products: ``"fp32"`` or ``"bf16"``.
+    #[getter]
+    fn precision(&self) -> &'static str {
+        self.inner.precision().as_str()
     }
 
     /// The architecture configuration (the SPEC keys of ``zerotouch_config``).
