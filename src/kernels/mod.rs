@@ -111,12 +111,9 @@ impl KernelPath {
                 }
             }
         }
-        let fp32 = if KernelPath::Fp32Avx512.available() {
-            KernelPath::Fp32Avx512
-        } else {
-            KernelPath::Fp32Faer
-        };
-        (fp32, precision == Precision::Bf16)
+        // fp32: faer. The AVX-512 fp32 kernel ties it over the whole decoder
+        // (0.95-1.07x, `examples/decoder_paths.rs`), so it is not the default.
+        (KernelPath::Fp32Faer, precision == Precision::Bf16)
     }
 }
 
