@@ -9,6 +9,7 @@
 //! - [`control`]: the grasp-termination controller.
 //! - [`model`]: the ContactDecoder forward pass and checkpoint loader.
 //! - [`kernels`]: fp32 / bf16 (AVX512-BF16, AMX) GEMM and attention kernels.
+//! - [`vision`]: the DINOv2 ViT visual encoder and its image preprocessing.
 
 pub mod control;
 pub mod episodes;
@@ -17,6 +18,7 @@ pub mod kernels;
 pub mod labels;
 pub mod metrics;
 pub mod model;
+pub mod vision;
 
 pub use error::{Error, Result};
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping
-from typing import Any, final
+from typing import Any, Literal, final, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -11,6 +11,7 @@ import numpy.typing as npt
 __version__: str
 
 # --- labels ---
+FSTAR_REASONS: tuple[str, ...]
 def extract_fstar(
     fz: npt.ArrayLike,
     gripper: npt.ArrayLike,
@@ -23,16 +24,37 @@ def extract_fstar(
     stable_frames: int | None = None,
     settle_delay: int | None = None,
     min_frames: int | None = None,
-) -> tuple[
-    npt.NDArray[np.int64],
-    npt.NDArray[np.float32],
-    npt.NDArray[np.bool_],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.int64],
-    list[str],
-]: ...
+) -> FstarLabels: ...
+
+@final
+class FstarLabels:
+    """Per-episode F* labels (SPEC section 3), episodes in ascending id order."""
+
+    @property
+    def episode(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def fstar(self) -> npt.NDArray[np.float32]: ...
+    @property
+    def eligible(self) -> npt.NDArray[np.bool_]: ...
+    @property
+    def onset(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def closure_end(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def settle_start(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def settle_end(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def reason(self) -> list[str]: ...
+    def __len__(self) -> int: ...
+    def per_frame(self, episode_index: npt.ArrayLike) -> npt.NDArray[np.float32]: ...
+    def to_dict(self) -> dict[str, Any]: ...
+    def to_pandas(self) -> Any: ...
+    @staticmethod
+    def _from_state(
+        state: tuple[list[int], list[float], list[list[int]], list[str]],
+    ) -> FstarLabels: ...
+    def __reduce__(self) -> tuple[Any, tuple[Any]]: ...
 def precontact_mask(
     fz: npt.ArrayLike,
     episode_index: npt.ArrayLike,
@@ -58,14 +80,14 @@ def fstar_table(
     *,
     eligible: Any = None,
     fz: Any = None,
-    contact_threshold: float = 0.2,
+    contact_threshold: float | None = None,
 ) -> dict[str, Any]: ...
 def reduction_percent(baseline: float, value: float) -> float: ...
 
 @final
 class MetricsState:
     def __new__(
-        cls, *, deformation_scale: Any = None, contact_threshold: float = 0.2
+        cls, *, deformation_scale: Any = None, contact_threshold: float | None = None
     ) -> MetricsState: ...
     def update(
         self,
@@ -80,6 +102,7 @@ class MetricsState:
         fstar_reference: Any = None,
         eligible: Any = None,
         fz: Any = None,
+        frame_index: Any = None,
     ) -> None: ...
     def merge(self, other: MetricsState) -> None: ...
     def compute(self) -> dict[str, Any]: ...
@@ -144,6 +167,109 @@ class ContactDecoder:
     def predict(
         self,
         visual: npt.ArrayLike,
+        gripper: npt.ArrayLike,
+        gravity: npt.ArrayLike,
+        *,
+        return_attention: bool = False,
+    ) -> Prediction: ...
+
+
+# --- encoder ---
+
+
+@final
+class EncoderOutput:
+    """Patch tokens and CLS tokens (encode(..., return_cls=True))."""
+
+    @property
+    def tokens(self) -> npt.NDArray[np.float32]: ...
+    @property
+    def cls(self) -> npt.NDArray[np.float32]: ...
+
+@final
+class VisualEncoder:
+    """The DINOv2 ViT visual encoder (Rust inference, fp32)."""
+
+    @staticmethod
+    def load(
+        path: str | os.PathLike[str],
+        *,
+        num_threads: int | None = None,
+        precision: str = "fp32",
+        interpolation: str = "transformers",
+    ) -> VisualEncoder: ...
+    @property
+    def config(self) -> dict[str, Any]: ...
+    @property
+    def hidden_size(self) -> int: ...
+    @property
+    def patch_size(self) -> int: ...
+    @property
+    def layout(self) -> str: ...
+    @property
+    def interpolation(self) -> str: ...
+    @property
+    def num_threads(self) -> int: ...
+    @overload
+    def encode_pixels(
+        self, pixel_values: npt.ArrayLike, *, return_cls: Literal[False] = False
+    ) -> npt.NDArray[np.float32]: ...
+    @overload
+    def encode_pixels(self, pixel_values: npt.ArrayLike, *, return_cls: Literal[True]) -> EncoderOutput: ...
+    @overload
+    def encode(
+        self,
+        images: npt.ArrayLike,
+        *,
+        shortest_edge: int | None = ...,
+        crop_size: int | tuple[int, int] | None = ...,
+        return_cls: Literal[False] = False,
+    ) -> npt.NDArray[np.float32]: ...
+    @overload
+    def encode(
+        self,
+        images: npt.ArrayLike,
+        *,
+        shortest_edge: int | None = ...,
+        crop_size: int | tuple[int, int] | None = ...,
+        return_cls: Literal[True],
+    ) -> EncoderOutput: ...
+    def preprocess(
+        self,
+        images: npt.ArrayLike,
+        *,
+        shortest_edge: int | None = ...,
+        crop_size: int | tuple[int, int] | None = ...,
+    ) -> npt.NDArray[np.float32]: ...
+
+@final
+class ZeroTouch:
+    """The encoder and the decoder in one call: RGB images to contact."""
+
+    def __new__(
+        cls,
+        encoder: VisualEncoder,
+        decoder: ContactDecoder,
+        *,
+        shortest_edge: int | None = ...,
+        crop_size: int | tuple[int, int] | None = ...,
+    ) -> ZeroTouch: ...
+    @staticmethod
+    def load(
+        encoder_path: str | os.PathLike[str],
+        decoder_path: str | os.PathLike[str],
+        *,
+        num_threads: int | None = None,
+        shortest_edge: int | None = ...,
+        crop_size: int | tuple[int, int] | None = ...,
+    ) -> ZeroTouch: ...
+    @property
+    def encoder(self) -> VisualEncoder: ...
+    @property
+    def decoder(self) -> ContactDecoder: ...
+    def predict(
+        self,
+        images: npt.ArrayLike,
         gripper: npt.ArrayLike,
         gravity: npt.ArrayLike,
         *,

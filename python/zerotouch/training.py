@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 
 from zerotouch.datasets.lerobot import GraspDataset
 from zerotouch.encoders import PatchEncoder
+from zerotouch.metrics import wrench_mae
 
 __all__ = ["TrainConfig", "TrainResult", "TrainingData", "prepare", "train", "encode_images", "fstar_targets"]
 
@@ -168,8 +169,7 @@ def fstar_targets(ds: GraspDataset) -> tuple[NDArray[np.float32], NDArray[np.boo
 
     success = ds.episode_values("success").astype(bool) if "success" in ds.episodes.columns else None
     lab = zl.extract_fstar(ds.fz, ds.gripper, ds.episode_index, success=success)
-    lut = {int(e): (float(f) if ok else np.nan) for e, f, ok in zip(lab.episode, lab.fstar, lab.eligible)}
-    fstar = np.array([lut[int(e)] for e in ds.episode_index], dtype=np.float32)
+    fstar = np.asarray(lab.per_frame(ds.episode_index), dtype=np.float32)
     mask = np.asarray(zl.precontact_mask(ds.fz, ds.episode_index), dtype=bool) & np.isfinite(fstar)
     return fstar, mask, lab
 
@@ -194,14 +194,6 @@ def prepare(ds: GraspDataset, visual: NDArray[Any] | None = None, *, encoder: Pa
         wrench=ds.wrench.astype(np.float32), deformation=ds.deformation.astype(np.float32),
         contact=ds.contact.astype(np.float32), fstar=fstar, fstar_mask=mask, episode_index=ds.episode_index,
     )
-
-
-def _episode_mae(pred: NDArray[np.float32], target: NDArray[np.float32], episode_index: NDArray[np.int64]) -> float:
-    """Frame errors averaged within episodes, then across episodes."""
-    err = np.abs(np.asarray(pred, np.float64) - np.asarray(target, np.float64))
-    ids, inv = np.unique(episode_index, return_inverse=True)
-    per = np.bincount(inv, weights=err) / np.bincount(inv)
-    return float(per.mean())
 
 
 def predict_torch(model: Any, data: TrainingData, *, batch: int = 256) -> dict[str, NDArray[np.float32]]:
@@ -278,7 +270,7 @@ def train(
 
         bar = tqdm(total=total, desc=f"training {config.variant}", leave=False)
     weights = LossWeights()
-    best = (np.inf, -1, None)
+    best: tuple[float, int, dict[str, Any] | None] = (np.inf, -1, None)
     history: list[dict[str, float]] = []
     t = lambda a: torch.from_numpy(np.ascontiguousarray(a))  # noqa: E731
     for epoch in range(config.epochs):
@@ -303,7 +295,7 @@ def train(
             if bar is not None:
                 bar.update(1)
         pred = predict_torch(model, val_data)
-        val_fz = _episode_mae(pred["wrench"][:, 2], val_data.wrench[:, 2], val_data.episode_index)
+        val_fz = wrench_mae(pred["wrench"], val_data.wrench, val_data.episode_index)["Fz"]
         row = {"epoch": float(epoch), "val_fz_mae": val_fz, "seconds": time.perf_counter() - t0}
         row.update({f"train_{k}": v / steps_per_epoch for k, v in sums.items()})
         history.append(row)
