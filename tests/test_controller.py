@@ -113,7 +113,10 @@ class ReferenceController:
             self.held = here
             self._go(i, "fault", "timeout")
             return here
-        return self._clamp(g + self.sign * self.inc)
+        out = self._clamp(g + self.sign * self.inc)
+        if abs(here - g) > self.inc:  # outside the range by more than a step: stay
+            return self.last if self.last is not None else NAN
+        return out
 
     def step(self, fz: float, fs: float, g: float) -> float:
         i = self.calls
@@ -474,9 +477,13 @@ def test_properties(
         # Holding never moves.
         if before == "holding" and ctl.state == "holding":
             assert cmd == held
-        # At most one step of motion relative to the measured position.
+        # At most one step of motion relative to the measured position (clamped);
+        # while closing, a command that moves is at most one step from the
+        # measured position itself (a reading far outside the range: no motion).
         if math.isfinite(g) and cmd != ctl.held_position:
-            assert abs(cmd - min(max(g, lo), hi)) <= step * (1 + 1e-12)
+            assert abs(cmd - min(max(g, lo), hi)) <= step * (1 + 1e-12) or cmd == previous
+            if before == ctl.state == "closing" and cmd != previous and math.isfinite(fz):
+                assert abs(cmd - g) <= step * (1 + 1e-12)
         # Non-finite decision input never moves: held, measured, or the last command.
         if before != "approach" and not (math.isfinite(fz) and math.isfinite(g)):
             expected = held if held is not None else (
@@ -493,9 +500,25 @@ def test_step_accepts_ints_and_numpy_scalars() -> None:
     assert ctl.step(0, np.float32(-1.0), np.float64(0.0)) == 0.0
     ctl.start_closing()
     assert ctl.step(np.float32(0.0), 0, 0) == 0.25
-    with pytest.raises(TypeError):
-        ctl.step(None, 0.0, 0.0)  # type: ignore[arg-type]
+    # None (and any non-number) is a non-finite reading: no motion, no exception.
+    assert ctl.step(None, 0.0, 0.25) == 0.25  # type: ignore[arg-type]
     assert TerminationController.__doc__ and "closed_position" in TerminationController.__doc__
+
+
+def test_a_reading_far_outside_the_range_does_not_jump() -> None:
+    # open 0, closed 1, step 0.25: a glitch reads -0.5 while closing from 0.5. No
+    # position in [0, 1] is one step from -0.5: the command stays (it used to jump
+    # to 0.0, 0.5 away from the reading).
+    for closed, open_, g0, glitch in [(1.0, 0.0, 0.5, -0.5), (0.0, 1.0, 0.5, 1.5)]:
+        ctl = TerminationController(step=0.25, closed_position=closed, open_position=open_,
+                                    confirm_frames=3)
+        assert ctl.step(0.0, -2.0, g0) == g0
+        ctl.start_closing()
+        assert ctl.step(0.0, 0.0, glitch) == g0
+        # Beyond closed while a stop awaits confirmation: also no jump.
+        beyond = closed + (closed - open_) * 0.5
+        assert ctl.step(-5.0, 0.0, beyond) == g0
+        assert ctl.state == "closing"
 
 
 def test_closing_steps_from_the_measured_position_even_outside_the_range() -> None:

@@ -153,7 +153,7 @@ def test_replay_hand_computed() -> None:
     r = replay(fz, fs, g, [4] * 6, [2], step=0.1, closed_position=1.0, return_commands=True)
     assert (r.stop_frame[0], r.state, r.reason, r.target[0]) == (4, ["holding"],
                                                                    ["target_reached"], -2.0)
-    assert r.hold_position[0] == np.float32(0.2)
+    assert r.hold_position[0] == 0.2  # float64, as the controller steps
     assert r.commands is not None
     np.testing.assert_allclose(r.commands, [0, 0, 0.1, 0.2, 0.2, 0.2], atol=1e-7)
     df = r.to_pandas()

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any, final
 
 import numpy as np
@@ -146,12 +146,12 @@ class TerminationController:
         closed_position: float,
         open_position: float = 0.0,
         fstar_window: int = 5,
-        fstar_bounds: tuple[float, float] = ...,
+        fstar_bounds: Sequence[float] = ...,
         confirm_frames: int = 1,
         slip_margin: float | None = None,
         timeout_steps: int | None = None,
     ) -> TerminationController: ...
-    def step(self, fz_hat: float, fstar_hat: float, gripper: float) -> float: ...
+    def step(self, fz_hat: float | None, fstar_hat: float | None, gripper: float | None) -> float: ...
     def start_closing(self) -> None: ...
     def reset(self) -> None: ...
     @property
@@ -193,6 +193,70 @@ class TerminationController:
     @property
     def timeout_steps(self) -> int | None: ...
 
+@final
+class ReplayResult:
+    @property
+    def episode(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def closing_start(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def stop_frame(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def fault_frame(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def state(self) -> list[str]: ...
+    @property
+    def reason(self) -> list[str]: ...
+    @property
+    def target(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def hold_position(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def n_events(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def commands(self) -> npt.NDArray[np.float64] | None: ...
+    def __len__(self) -> int: ...
+    def counts(self) -> dict[str, int]: ...
+    def row(self, episode: int) -> dict[str, Any]: ...
+    def to_pandas(self) -> Any: ...
+
+@final
+class CrossingAnalysis:
+    @property
+    def episode(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def closing_start(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def fstar(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def fstar_hat(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def predicted_frame(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def reference_frame(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def predicted_index(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def reference_index(self) -> npt.NDArray[np.int64]: ...
+    @property
+    def error_frames(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def error_seconds(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def fz_at_predicted(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def force_error(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def summary(self) -> dict[str, Any]: ...
+    def __len__(self) -> int: ...
+    def row(self, episode: int) -> dict[str, Any]: ...
+    def to_pandas(self) -> Any: ...
+    def with_summary(self, summary: dict[str, Any]) -> CrossingAnalysis: ...
+
+CONTROLLER_STATES: tuple[str, ...]
+STOP_REASONS: tuple[str, ...]
+DEFAULT_FSTAR_BOUNDS: tuple[float, float]
+
 def replay_episodes(
     fz_hat: Any,
     fstar_hat: Any,
@@ -200,27 +264,16 @@ def replay_episodes(
     episode_index: Any,
     closing_start: Any,
     *,
+    return_commands: bool = False,
     step: float,
     closed_position: float,
     open_position: float = 0.0,
     fstar_window: int = 5,
-    fstar_bounds: tuple[float, float] = ...,
+    fstar_bounds: Sequence[float] = ...,
     confirm_frames: int = 1,
     slip_margin: float | None = None,
     timeout_steps: int | None = None,
-    return_commands: bool = False,
-) -> tuple[
-    npt.NDArray[np.int64],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.int64],
-    list[str],
-    list[str],
-    npt.NDArray[np.float64],
-    npt.NDArray[np.float64],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.float64] | None,
-]: ...
+) -> ReplayResult: ...
 def crossing_episodes(
     fz: Any,
     fz_hat: Any,
@@ -229,16 +282,8 @@ def crossing_episodes(
     closing_start: Any,
     fstar_reference: Any,
     *,
-    fstar_window: int = 5,
-    fstar_bounds: tuple[float, float] = ...,
-) -> tuple[
-    npt.NDArray[np.int64],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.float64],
-    npt.NDArray[np.float64],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.float64],
-]: ...
+    fstar_window: int | None = None,
+    fstar_bounds: Sequence[float] | None = None,
+    timestamp: Any = None,
+    sample_rate: float | None = None,
+) -> CrossingAnalysis: ...

@@ -27,14 +27,20 @@ frames before it are the approach frames whose F̂* predictions are collected).
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from zerotouch import _core
-from zerotouch._core import TerminationController
+from zerotouch._core import (
+    CONTROLLER_STATES,
+    DEFAULT_FSTAR_BOUNDS,
+    STOP_REASONS,
+    CrossingAnalysis,
+    ReplayResult,
+    TerminationController,
+)
 
 __all__ = [
     "TerminationController",
@@ -42,109 +48,28 @@ __all__ = [
     "CrossingAnalysis",
     "replay",
     "crossing_analysis",
+    "CONTROLLER_STATES",
+    "STOP_REASONS",
+    "DEFAULT_FSTAR_BOUNDS",
     "STATES",
     "REASONS",
 ]
 
-#: Controller states.
-STATES = ("approach", "closing", "holding", "fault")
-#: Every value ``TerminationController.reason`` can take ("" = no transition yet).
-REASONS = (
-    "",
-    "start_closing",
-    "target_reached",
-    "no_target",
-    "closed_without_target",
-    "timeout",
-    "slip",
-)
+#: Controller states (an alias of :data:`zerotouch._core.CONTROLLER_STATES`).
+STATES = CONTROLLER_STATES
+#: Every value ``TerminationController.reason`` can take ("" = no transition yet);
+#: an alias of :data:`zerotouch._core.STOP_REASONS`.
+REASONS = STOP_REASONS
 
 
-def _episode_ids(episode_index: Any) -> npt.NDArray[np.int64]:
-    ids = np.asarray(episode_index)
-    return np.unique(ids).astype(np.int64, copy=False)
-
-
-def _per_episode(value: Any, ids: npt.NDArray[np.int64], fill: float) -> Any:
-    """A mapping {episode id: value} as an array aligned with ``ids``."""
-    return np.array([value.get(int(i), fill) for i in ids])
-
-
-def _closing_start(closing_start: Any, episode_index: Any) -> Any:
+def _closing_start(closing_start: Any) -> Any:
     """Normalise the accepted ``closing_start`` forms to what the core takes."""
     if hasattr(closing_start, "onset") and hasattr(closing_start, "episode"):
-        ids = _episode_ids(episode_index)
-        onset = dict(zip(np.asarray(closing_start.episode).tolist(),
-                         np.asarray(closing_start.onset).tolist()))
-        return _per_episode(onset, ids, -1).astype(np.int64)
+        return dict(zip(np.asarray(closing_start.episode).tolist(),
+                        np.asarray(closing_start.onset).tolist()))
     if isinstance(closing_start, Mapping):
-        ids = _episode_ids(episode_index)
-        return _per_episode(closing_start, ids, -1).astype(np.int64)
+        return dict(closing_start)
     return closing_start
-
-
-@dataclass(frozen=True)
-class ReplayResult:
-    """Per-episode outcome of :func:`replay`, episodes in ascending id order.
-
-    Attributes:
-        episode: (E,) int64 episode ids.
-        closing_start: (E,) int64 frame offset at which closing started (-1 never).
-        stop_frame: (E,) int64 frame offset of the first entry into "holding"
-            (the frame at which the rule stopped), -1 if it never stopped.
-        fault_frame: (E,) int64 frame offset of the entry into "fault", -1 if none.
-        state: final state per episode (see :data:`STATES`).
-        reason: reason of the last transition per episode (see :data:`REASONS`).
-        target: (E,) float64 latched F̂* in N (NaN if none).
-        hold_position: (E,) float64 held position at the end (NaN if none).
-        n_events: (E,) int64 number of transitions.
-        commands: (N,) float64 commanded position per frame, aligned with the
-            input frames, or None unless ``return_commands=True``.
-    """
-
-    episode: npt.NDArray[np.int64]
-    closing_start: npt.NDArray[np.int64]
-    stop_frame: npt.NDArray[np.int64]
-    fault_frame: npt.NDArray[np.int64]
-    state: list[str]
-    reason: list[str]
-    target: npt.NDArray[np.float64]
-    hold_position: npt.NDArray[np.float64]
-    n_events: npt.NDArray[np.int64]
-    commands: npt.NDArray[np.float64] | None = field(default=None, repr=False)
-
-    def __len__(self) -> int:
-        return len(self.episode)
-
-    def counts(self) -> dict[str, int]:
-        """Number of episodes per final state.
-
-        Returns:
-            ``{state: count}`` over all four states.
-        """
-        return {s: self.state.count(s) for s in STATES}
-
-    def to_pandas(self) -> Any:
-        """The per-episode table as a pandas DataFrame (needs pandas).
-
-        Returns:
-            One row per episode (``commands`` is left out).
-        """
-        import pandas as pd  # type: ignore[import-untyped]
-
-        return pd.DataFrame(
-            {
-                "episode": self.episode,
-                "closing_start": self.closing_start,
-                "stop_frame": self.stop_frame,
-                "fault_frame": self.fault_frame,
-                "state": self.state,
-                "reason": self.reason,
-                "target": self.target,
-                "hold_position": self.hold_position,
-                "n_events": self.n_events,
-            }
-        )
 
 
 def replay(
@@ -180,101 +105,26 @@ def replay(
     Returns:
         A :class:`ReplayResult`.
     """
-    out = _core.replay_episodes(
+    return _core.replay_episodes(
         fz_hat,
         fstar_hat,
         gripper,
         episode_index,
-        _closing_start(closing_start, episode_index),
+        _closing_start(closing_start),
         return_commands=return_commands,
         **controller_config,
     )
-    return ReplayResult(*out)
 
 
-@dataclass(frozen=True)
-class CrossingAnalysis:
-    """Per-episode force crossings (:func:`crossing_analysis`) and their aggregate.
-
-    Frame fields are offsets within the episode (-1 = none); error fields are NaN
-    where an episode lacks either crossing.
-
-    Attributes:
-        episode: (E,) int64 episode ids, ascending.
-        closing_start: (E,) int64 frame offset at which closing starts.
-        fstar: (E,) float64 reference F*, N (NaN = none).
-        fstar_hat: (E,) float64 latched F̂*, N (NaN = none).
-        predicted_frame: (E,) first frame >= closing start with F̂z <= F̂*.
-        reference_frame: (E,) first frame >= closing start with Fz <= F*.
-        error_frames: (E,) float64 predicted_frame - reference_frame
-            (positive = the rule stops late).
-        error_seconds: (E,) float64 the same in seconds (NaN without timing).
-        fz_at_predicted: (E,) float64 recorded Fz at the predicted crossing, N.
-        force_error: (E,) float64 fz_at_predicted - F*, N (negative = the rule
-            stops with more compression than the target).
-        summary: the aggregate dict (see :func:`crossing_analysis`).
-    """
-
-    episode: npt.NDArray[np.int64]
-    closing_start: npt.NDArray[np.int64]
-    fstar: npt.NDArray[np.float64]
-    fstar_hat: npt.NDArray[np.float64]
-    predicted_frame: npt.NDArray[np.int64]
-    reference_frame: npt.NDArray[np.int64]
-    error_frames: npt.NDArray[np.float64]
-    error_seconds: npt.NDArray[np.float64]
-    fz_at_predicted: npt.NDArray[np.float64]
-    force_error: npt.NDArray[np.float64]
-    summary: dict[str, Any] = field(repr=False)
-
-    def __len__(self) -> int:
-        return len(self.episode)
-
-    def row(self, episode: int) -> dict[str, Any]:
-        """One episode's entries (e.g. to pass as ``crossing=`` when plotting).
-
-        Args:
-            episode: the episode id.
-
-        Returns:
-            ``{field: value}`` for that episode.
-        """
-        hits = np.flatnonzero(self.episode == episode)
-        if hits.size == 0:
-            raise KeyError(episode)
-        i = int(hits[0])
-        names = [
-            "episode", "closing_start", "fstar", "fstar_hat", "predicted_frame",
-            "reference_frame", "error_frames", "error_seconds", "fz_at_predicted",
-            "force_error",
-        ]
-        return {n: getattr(self, n)[i].item() for n in names}
-
-    def to_pandas(self) -> Any:
-        """The per-episode table as a pandas DataFrame (needs pandas).
-
-        Returns:
-            One row per episode.
-        """
-        import pandas as pd  # type: ignore[import-untyped]
-
-        return pd.DataFrame({n: getattr(self, n) for n in [
-            "episode", "closing_start", "fstar", "fstar_hat", "predicted_frame",
-            "reference_frame", "error_frames", "error_seconds", "fz_at_predicted",
-            "force_error",
-        ]})
-
-
-def _reference_fstar(reference: Any, ids: npt.NDArray[np.int64]) -> npt.NDArray[np.float32]:
+def _reference_fstar(reference: Any) -> Any:
     if hasattr(reference, "fstar") and hasattr(reference, "episode"):
         fstar = np.asarray(reference.fstar, dtype=np.float64)
         if hasattr(reference, "eligible"):
             fstar = np.where(np.asarray(reference.eligible, dtype=bool), fstar, np.nan)
-        by_id = dict(zip(np.asarray(reference.episode).tolist(), fstar.tolist()))
-        return _per_episode(by_id, ids, np.nan).astype(np.float32)
+        return dict(zip(np.asarray(reference.episode).tolist(), fstar.tolist()))
     if isinstance(reference, Mapping):
-        return _per_episode(reference, ids, np.nan).astype(np.float32)
-    return np.asarray(reference, dtype=np.float32)
+        return dict(reference)
+    return reference
 
 
 def _aggregate(
@@ -310,7 +160,7 @@ def crossing_analysis(
     timestamp: Any = None,
     sample_rate: float | None = None,
     fstar_window: int = 5,
-    fstar_bounds: tuple[float, float] = (-40.0, -0.05),
+    fstar_bounds: tuple[float, float] = DEFAULT_FSTAR_BOUNDS,
     label_options: Mapping[str, Any] | None = None,
     n_resamples: int = 2000,
     confidence: float = 0.95,
@@ -356,15 +206,6 @@ def crossing_analysis(
         ``abs_error_frames``, ``error_seconds``, ``abs_error_seconds`` (NaN without
         timing), ``force_error`` and ``abs_force_error`` (N).
     """
-    from zerotouch.errors import InvalidInputError
-
-    if timestamp is not None and sample_rate is not None:
-        raise InvalidInputError(
-            "timestamp: expected None when sample_rate is given, found an array"
-        )
-    if sample_rate is not None and not (np.isfinite(sample_rate) and sample_rate > 0):
-        raise InvalidInputError(f"sample_rate: expected a finite value > 0, found {sample_rate}")
-    ids = _episode_ids(episode_index)
     labels = None
     if fstar_reference is None or (
         closing_start is None and not hasattr(fstar_reference, "onset")
@@ -376,37 +217,25 @@ def crossing_analysis(
         fstar_reference = labels
     if closing_start is None:
         closing_start = labels if labels is not None else fstar_reference
-    (episode, start, fstar_hat_e, fstar, pred, ref, pred_idx, ref_idx, fz_pred) = (
-        _core.crossing_episodes(
-            fz,
-            fz_hat,
-            fstar_hat,
-            episode_index,
-            _closing_start(closing_start, episode_index),
-            _reference_fstar(fstar_reference, ids),
-            fstar_window=fstar_window,
-            fstar_bounds=fstar_bounds,
-        )
+    result = _core.crossing_episodes(
+        fz,
+        fz_hat,
+        fstar_hat,
+        episode_index,
+        _closing_start(closing_start),
+        _reference_fstar(fstar_reference),
+        fstar_window=fstar_window,
+        fstar_bounds=fstar_bounds,
+        timestamp=timestamp,
+        sample_rate=sample_rate,
     )
+    pred, ref = result.predicted_frame, result.reference_frame
     both = (pred >= 0) & (ref >= 0)
-    error_frames = np.where(both, (pred - ref).astype(np.float64), np.nan)
-    if timestamp is not None:
-        t = np.asarray(timestamp, dtype=np.float64)
-        if t.shape != (np.asarray(episode_index).shape[0],):
-            raise InvalidInputError(
-                f"timestamp: expected shape ({np.asarray(episode_index).shape[0]},), "
-                f"found {t.shape}"
-            )
-        error_seconds: npt.NDArray[np.float64] = np.full(len(episode), np.nan)
-        error_seconds[both] = t[pred_idx[both]] - t[ref_idx[both]]
-    elif sample_rate is not None:
-        error_seconds = error_frames / float(sample_rate)
-    else:
-        error_seconds = np.full(len(episode), np.nan)
-    force_error = fz_pred - fstar
+    error_frames, error_seconds = result.error_frames, result.error_seconds
+    force_error = result.force_error
 
     summary: dict[str, Any] = {
-        "episodes": int(len(episode)),
+        "episodes": int(len(result)),
         "both": int(both.sum()),
         "no_predicted": int((pred < 0).sum()),
         "no_reference": int((ref < 0).sum()),
@@ -426,16 +255,4 @@ def crossing_analysis(
                 summary[f"{name}_ci"] = (float("nan"), float("nan"))
             continue
         _aggregate(values[both], name, summary, n_resamples, confidence, seed)
-    return CrossingAnalysis(
-        episode=episode,
-        closing_start=start,
-        fstar=fstar,
-        fstar_hat=fstar_hat_e,
-        predicted_frame=pred,
-        reference_frame=ref,
-        error_frames=error_frames,
-        error_seconds=error_seconds,
-        fz_at_predicted=fz_pred,
-        force_error=force_error,
-        summary=summary,
-    )
+    return result.with_summary(summary)

@@ -20,6 +20,13 @@
 //! finite position has ever been seen since construction or [`TerminationController::reset`]
 //! is there no safe position to command; `step` then returns NaN, which a caller
 //! must not forward to the hardware.
+//!
+//! At most one step per tick. While closing, a command that moves the gripper is
+//! at most one `step` from the measured position. A measured position outside
+//! `[open, closed]` by more than one step (a glitch or a calibration offset) admits
+//! no such command inside the interval: the tick repeats the previous command
+//! (no new motion; NaN if no command was ever issued), and still counts toward
+//! `timeout_steps`.
 
 use std::collections::VecDeque;
 use std::fmt;
@@ -29,6 +36,20 @@ use crate::error::{Error, Result};
 /// The number of transitions the event log keeps (the most recent ones; older
 /// ones are dropped and counted in [`TerminationController::events_dropped`]).
 pub const EVENT_LOG_CAPACITY: usize = 256;
+
+/// The default `fstar_bounds` clamp of the latched target, N (SPEC section 6): the
+/// one source of this default (exported to Python as `DEFAULT_FSTAR_BOUNDS`).
+pub const DEFAULT_FSTAR_BOUNDS: (f64, f64) = (-40.0, -0.05);
+
+/// Largest `fstar_window`: the controller allocates two buffers of this many
+/// f64 at construction (and replay one controller per episode), so the bound
+/// keeps a typo from exhausting memory. 10 000 frames is minutes of approach at
+/// camera rates.
+pub const MAX_FSTAR_WINDOW: usize = 10_000;
+/// Largest `confirm_frames` (a count; no allocation).
+pub const MAX_CONFIRM_FRAMES: u32 = 1_000_000;
+/// Largest `timeout_steps` (a count; 10^9 ticks is 11 days at 1 kHz).
+pub const MAX_TIMEOUT_STEPS: u64 = 1_000_000_000;
 
 /// Controller state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -44,6 +65,14 @@ pub enum State {
 }
 
 impl State {
+    /// Every state, in the order of the state machine (Python `CONTROLLER_STATES`).
+    pub const ALL: [State; 4] = [
+        State::Approach,
+        State::Closing,
+        State::Holding,
+        State::Fault,
+    ];
+
     /// The state's name as exposed to Python.
     pub fn as_str(self) -> &'static str {
         match self {
@@ -82,6 +111,17 @@ pub enum Reason {
 }
 
 impl Reason {
+    /// Every reason (Python `STOP_REASONS`; `""` first).
+    pub const ALL: [Reason; 7] = [
+        Reason::None,
+        Reason::StartClosing,
+        Reason::TargetReached,
+        Reason::NoTarget,
+        Reason::ClosedWithoutTarget,
+        Reason::Timeout,
+        Reason::Slip,
+    ];
+
     /// The reason's name as exposed to Python (`""` for [`Reason::None`]).
     pub fn as_str(self) -> &'static str {
         match self {
@@ -123,15 +163,16 @@ pub struct ControllerConfig {
     pub closed_position: f64,
     /// Fully open position (!= closed).
     pub open_position: f64,
-    /// Number of recent finite F̂* predictions whose median is latched (>= 1).
+    /// Number of recent finite F̂* predictions whose median is latched
+    /// (1..=[`MAX_FSTAR_WINDOW`]).
     pub fstar_window: usize,
     /// `(lo, hi)` clamp for the latched target, N (lo <= hi).
     pub fstar_bounds: (f64, f64),
-    /// Consecutive frames with F̂z <= F̂* needed to stop (>= 1).
+    /// Consecutive frames with F̂z <= F̂* needed to stop (1..=[`MAX_CONFIRM_FRAMES`]).
     pub confirm_frames: u32,
     /// In holding, F̂z > F̂* + margin resumes closing (>= 0); None disables.
     pub slip_margin: Option<f64>,
-    /// Closing calls allowed without stopping (>= 1); None disables.
+    /// Closing calls allowed without stopping (1..=[`MAX_TIMEOUT_STEPS`]); None disables.
     pub timeout_steps: Option<u64>,
 }
 
@@ -143,7 +184,7 @@ impl Default for ControllerConfig {
             closed_position: 1.0,
             open_position: 0.0,
             fstar_window: 5,
-            fstar_bounds: (-40.0, -0.05),
+            fstar_bounds: DEFAULT_FSTAR_BOUNDS,
             confirm_frames: 1,
             slip_margin: None,
             timeout_steps: None,
@@ -178,17 +219,13 @@ impl ControllerConfig {
                 self.closed_position,
             ));
         }
-        if self.fstar_window < 1 {
-            return Err(Error::invalid("fstar_window", ">= 1", self.fstar_window));
-        }
+        check_fstar_window(self.fstar_window)?;
         check_fstar_bounds(self.fstar_bounds)?;
-        if self.confirm_frames < 1 {
-            return Err(Error::invalid(
-                "confirm_frames",
-                ">= 1",
-                self.confirm_frames,
-            ));
-        }
+        check_count(
+            "confirm_frames",
+            self.confirm_frames as u64,
+            MAX_CONFIRM_FRAMES as u64,
+        )?;
         if let Some(m) = self.slip_margin {
             if !(m.is_finite() && m >= 0.0) {
                 return Err(Error::invalid(
@@ -198,8 +235,14 @@ impl ControllerConfig {
                 ));
             }
         }
-        if self.timeout_steps == Some(0) {
-            return Err(Error::invalid("timeout_steps", ">= 1 or None", 0));
+        if let Some(t) = self.timeout_steps {
+            if !(1..=MAX_TIMEOUT_STEPS).contains(&t) {
+                return Err(Error::invalid(
+                    "timeout_steps",
+                    format!("an integer in [1, {MAX_TIMEOUT_STEPS}] or None"),
+                    t,
+                ));
+            }
         }
         Ok(())
     }
@@ -229,6 +272,24 @@ impl ControllerConfig {
     fn at_closed(&self, measured: f64) -> bool {
         self.direction() * (self.closed_position - measured) <= 0.0
     }
+}
+
+/// Check a count parameter: an integer in `[1, max]`.
+pub fn check_count(name: &str, value: u64, max: u64) -> Result<()> {
+    if (1..=max).contains(&value) {
+        Ok(())
+    } else {
+        Err(Error::invalid(
+            name,
+            format!("an integer in [1, {max}]"),
+            value,
+        ))
+    }
+}
+
+/// Check an F̂* window length: `1..=MAX_FSTAR_WINDOW`.
+pub fn check_fstar_window(fstar_window: usize) -> Result<()> {
+    check_count("fstar_window", fstar_window as u64, MAX_FSTAR_WINDOW as u64)
 }
 
 /// Check an F̂* clamp: finite `(lo, hi)` with `lo <= hi`.
@@ -523,8 +584,17 @@ impl TerminationController {
         }
         // Keep closing (also while a stop awaits confirmation): one `step` from the
         // measured position, clamped to the open-closed interval.
-        self.config
-            .clamp_position(gripper + self.config.direction() * self.config.step)
+        let command = self
+            .config
+            .clamp_position(gripper + self.config.direction() * self.config.step);
+        if (measured - gripper).abs() <= self.config.step {
+            command
+        } else {
+            // The measured position is outside [open, closed] by more than a step:
+            // no command in the interval is one step from it, so do not move:
+            // repeat the previous command (NaN if there is none, see the module docs).
+            self.last_command.unwrap_or(f64::NAN)
+        }
     }
 }
 
@@ -730,6 +800,66 @@ mod tests {
     }
 
     #[test]
+    fn size_parameters_are_bounded() {
+        let d = ControllerConfig::default();
+        for (c, name) in [
+            (
+                ControllerConfig {
+                    fstar_window: MAX_FSTAR_WINDOW + 1,
+                    ..d
+                },
+                "fstar_window",
+            ),
+            (
+                ControllerConfig {
+                    fstar_window: 1 << 40,
+                    ..d
+                },
+                "fstar_window",
+            ),
+            (
+                ControllerConfig {
+                    confirm_frames: MAX_CONFIRM_FRAMES + 1,
+                    ..d
+                },
+                "confirm_frames",
+            ),
+            (
+                ControllerConfig {
+                    timeout_steps: Some(MAX_TIMEOUT_STEPS + 1),
+                    ..d
+                },
+                "timeout_steps",
+            ),
+        ] {
+            match TerminationController::new(c) {
+                Err(Error::InvalidArgument { name: n, .. }) => assert_eq!(n, name),
+                other => panic!("{name}: {other:?}"),
+            }
+        }
+        let max = ControllerConfig {
+            fstar_window: MAX_FSTAR_WINDOW,
+            confirm_frames: MAX_CONFIRM_FRAMES,
+            timeout_steps: Some(MAX_TIMEOUT_STEPS),
+            ..d
+        };
+        assert!(TerminationController::new(max).is_ok());
+    }
+
+    #[test]
+    fn measured_position_far_outside_the_range_does_not_jump() {
+        // open 0, closed 1, step 0.25; a glitch reports -0.5 while closing from 0.5:
+        // no position in [0, 1] is one step from -0.5, so the command stays.
+        let mut c = TerminationController::new(cfg(0.25, 1.0, 0.0)).unwrap();
+        assert_eq!(c.step(0.0, -2.0, 0.5), 0.5);
+        c.start_closing();
+        assert_eq!(c.step(0.0, 0.0, -0.5), 0.5);
+        // Within one step outside: one step from the measured position.
+        assert_eq!(c.step(0.0, 0.0, -0.1), 0.15);
+        assert_eq!(c.state(), State::Closing);
+    }
+
+    #[test]
     fn event_log_is_bounded() {
         let mut c = TerminationController::new(ControllerConfig {
             slip_margin: Some(0.0),
@@ -786,7 +916,19 @@ mod tests {
                     prop_assert_eq!(Some(cmd), held);
                 }
                 if g.is_finite() && c.held_position() != Some(cmd) {
-                    prop_assert!((cmd - g.clamp(0.0, 1.0)).abs() <= step * (1.0 + 1e-12));
+                    prop_assert!(
+                        (cmd - g.clamp(0.0, 1.0)).abs() <= step * (1.0 + 1e-12)
+                            || Some(cmd) == previous
+                    );
+                    // While closing, a command that moves is at most one step from
+                    // where the gripper is.
+                    if before == State::Closing
+                        && c.state() == State::Closing
+                        && Some(cmd) != previous
+                        && fz.is_finite()
+                    {
+                        prop_assert!((cmd - g).abs() <= step * (1.0 + 1e-12), "{} vs {}", cmd, g);
+                    }
                 }
                 if before != State::Approach && !(fz.is_finite() && g.is_finite()) {
                     let expected = held.or(if g.is_finite() { Some(g.clamp(0.0, 1.0)) } else { previous });

@@ -38,10 +38,13 @@ pub struct ReplayEpisode {
 /// `e` (ascending id order) at which closing starts, -1 for never. With
 /// `commands = Some(out)`, `out` (length N) receives each frame's command at the
 /// frame's original position.
+///
+/// The inputs are f64, as [`TerminationController::step`] takes them, so that a
+/// replay is exactly the controller stepped frame by frame.
 pub fn replay(
-    fz_hat: &[f32],
-    fstar_hat: &[f32],
-    gripper: &[f32],
+    fz_hat: &[f64],
+    fstar_hat: &[f64],
+    gripper: &[f64],
     episodes: &Episodes,
     closing_start: &[i64],
     config: &ControllerConfig,
@@ -73,7 +76,7 @@ pub fn replay(
                     }
                 }
                 let before = ctl.state();
-                let c = ctl.step(fz_hat[i] as f64, fstar_hat[i] as f64, gripper[i] as f64);
+                let c = ctl.step(fz_hat[i], fstar_hat[i], gripper[i]);
                 let after = ctl.state();
                 if after != before {
                     if after == State::Holding && stop_frame < 0 {
@@ -162,10 +165,10 @@ mod tests {
             -2.0,
             -1.0,
             -2.0,
-            f32::NAN,
-            f32::NAN,
-            f32::NAN,
-            f32::NAN,
+            f64::NAN,
+            f64::NAN,
+            f64::NAN,
+            f64::NAN,
         ];
         let g = [0.0, 0.0, 0.0, 0.0, 0.1, 0.1, 0.2, 0.2];
         let ep = Episodes::new(&ids);
@@ -181,16 +184,16 @@ mod tests {
         // Episode 7: fz = [0, 0, -1, -2], target -1 -> stops at offset 2.
         assert_eq!(r[1].stop_frame, 2);
         assert_eq!(r[1].final_state, State::Holding);
-        assert_eq!(r[1].hold_position, 0.1f32 as f64);
+        assert_eq!(r[1].hold_position, 0.1);
         // Episode 3 frame offset 2 (global 5) is a closing step: 0.1 + 0.1.
-        assert!((cmds[5] - (0.1f32 as f64 + 0.1)).abs() < 1e-12);
+        assert!((cmds[5] - 0.2).abs() < 1e-12);
     }
 
     #[test]
     fn bad_closing_start_is_an_error() {
         let ep = Episodes::new(&[0, 0]);
         let cfg = ControllerConfig::default();
-        let z = [0.0f32; 2];
+        let z = [0.0f64; 2];
         assert!(replay(&z, &z, &z, &ep, &[2], &cfg, None).is_err());
         assert!(replay(&z, &z, &z, &ep, &[-2], &cfg, None).is_err());
         assert!(replay(&z, &z, &z, &ep, &[0, 0], &cfg, None).is_err());

@@ -1,52 +1,215 @@
 //! Bindings for the grasp-termination controller, replay and crossing analysis.
+//!
+//! The controller's parameters are read from Python keywords in one place
+//! ([`controller_config`]) into the core's [`ControllerConfig`], whose defaults
+//! and checks live in `src/control`. Results cross as frozen classes
+//! ([`PyReplayResult`], [`PyCrossingAnalysis`]) declared once by
+//! `result_class!`: a field added there is a new attribute, a `to_pandas()`
+//! column and a `row()` entry at once.
 
-use numpy::{IntoPyArray, PyArray1};
+use numpy::{IntoPyArray, PyArrayMethods};
+use pyo3::exceptions::{PyKeyError, PyTypeError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyTuple};
 
-use super::convert::{bool_array, contiguous, detach, f32_array, i64_array};
+use super::convert::{bool_array, contiguous, detach, i64_array};
 use crate::control::{
-    closing_start_from_mask, crossing_analysis, replay, ControllerConfig, TerminationController,
+    check_fstar_bounds, check_fstar_window, closing_start_from_mask, crossing_analysis, replay,
+    ControllerConfig, CrossingEpisode, ReplayEpisode, State, TerminationController, Timing,
+    DEFAULT_FSTAR_BOUNDS, MAX_CONFIRM_FRAMES, MAX_FSTAR_WINDOW, MAX_TIMEOUT_STEPS,
 };
 use crate::episodes::Episodes;
 use crate::error::{Error, Result};
 
-/// Build a checked config from Python-side values (integers arrive as i64 so a
-/// negative value is an InvalidInputError, not an OverflowError).
-#[allow(clippy::too_many_arguments)]
-fn make_config(
-    step: f64,
-    closed_position: f64,
-    open_position: f64,
-    fstar_window: i64,
-    fstar_bounds: (f64, f64),
-    confirm_frames: i64,
-    slip_margin: Option<f64>,
-    timeout_steps: Option<i64>,
-) -> Result<ControllerConfig> {
-    if fstar_window < 1 {
-        return Err(Error::invalid("fstar_window", ">= 1", fstar_window));
+/// Scalar-parameter conversions (kept local and small so they can be swapped
+/// for shared helpers): every failure is an `InvalidInputError` naming the
+/// argument, with expected vs found.
+mod param {
+    use super::*;
+
+    fn found(obj: &Bound<'_, PyAny>) -> String {
+        obj.repr()
+            .map(|r| r.to_string())
+            .unwrap_or_else(|_| "an unprintable object".into())
     }
-    if !(1..=u32::MAX as i64).contains(&confirm_frames) {
-        return Err(Error::invalid("confirm_frames", ">= 1", confirm_frames));
+
+    /// A real number (int, float, numpy scalar); not a bool or a string.
+    pub(super) fn real(obj: &Bound<'_, PyAny>, name: &str) -> Result<f64> {
+        if obj.is_instance_of::<pyo3::types::PyBool>() {
+            return Err(Error::invalid(name, "a real number", found(obj)));
+        }
+        obj.extract::<f64>()
+            .map_err(|_| Error::invalid(name, "a real number", found(obj)))
     }
-    let timeout_steps = match timeout_steps {
-        None => None,
-        Some(t) if t >= 1 => Some(t as u64),
-        Some(t) => return Err(Error::invalid("timeout_steps", ">= 1 or None", t)),
-    };
-    let config = ControllerConfig {
-        step,
-        closed_position,
-        open_position,
-        fstar_window: fstar_window as usize,
-        fstar_bounds,
-        confirm_frames: confirm_frames as u32,
-        slip_margin,
-        timeout_steps,
-    };
+
+    pub(super) fn optional_real(obj: &Bound<'_, PyAny>, name: &str) -> Result<Option<f64>> {
+        if obj.is_none() {
+            Ok(None)
+        } else {
+            real(obj, name).map(Some)
+        }
+    }
+
+    /// An integer in `[1, max]` (Python int or numpy integer; not a bool or float).
+    pub(super) fn count(obj: &Bound<'_, PyAny>, name: &str, max: u64) -> Result<u64> {
+        let expected = || format!("an integer in [1, {max}]");
+        if obj.is_instance_of::<pyo3::types::PyBool>() {
+            return Err(Error::invalid(name, expected(), found(obj)));
+        }
+        match obj.extract::<i64>() {
+            Ok(v) if v >= 1 && (v as u64) <= max => Ok(v as u64),
+            _ => Err(Error::invalid(name, expected(), found(obj))),
+        }
+    }
+
+    pub(super) fn optional_count(
+        obj: &Bound<'_, PyAny>,
+        name: &str,
+        max: u64,
+    ) -> Result<Option<u64>> {
+        if obj.is_none() {
+            Ok(None)
+        } else {
+            count(obj, name, max).map(Some).map_err(|_| {
+                Error::invalid(
+                    name,
+                    format!("an integer in [1, {max}] or None"),
+                    found(obj),
+                )
+            })
+        }
+    }
+
+    /// Any sequence of two real numbers (tuple, list, numpy array).
+    pub(super) fn pair(obj: &Bound<'_, PyAny>, name: &str) -> Result<(f64, f64)> {
+        let bad = || Error::invalid(name, "a sequence of two real numbers (lo, hi)", found(obj));
+        if obj.is_instance_of::<pyo3::types::PyString>() {
+            return Err(bad());
+        }
+        let items: Vec<Bound<'_, PyAny>> = obj
+            .try_iter()
+            .map_err(|_| bad())?
+            .collect::<PyResult<_>>()
+            .map_err(|_| bad())?;
+        match items.as_slice() {
+            [lo, hi] => Ok((
+                real(lo, name).map_err(|_| bad())?,
+                real(hi, name).map_err(|_| bad())?,
+            )),
+            _ => Err(bad()),
+        }
+    }
+
+    /// A 1-d float64 array-like, copied into a Vec (numbers only: bool and
+    /// integer input converts, strings and objects are an error).
+    pub(super) fn f64_vec(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
+        let py = obj.py();
+        let np = py.import("numpy")?;
+        let array = np
+            .getattr("asarray")?
+            .call1((obj,))
+            .map_err(|_| Error::invalid(name, "a numeric array-like", found(obj)))?;
+        let kind: String = array.getattr("dtype")?.getattr("kind")?.extract()?;
+        if !"biuf".contains(kind.as_str()) {
+            let dtype = array.getattr("dtype")?.str()?.to_string();
+            return Err(Error::invalid(name, "a numeric array", format!("dtype {dtype}")).into());
+        }
+        let array = array
+            .call_method1("astype", ("float64",))?
+            .cast_into::<numpy::PyArrayDyn<f64>>()?;
+        let readonly = array.readonly();
+        let view = readonly.as_array();
+        if view.ndim() != 1 {
+            return Err(
+                Error::invalid(name, "a 1-d array", format!("shape {:?}", view.shape())).into(),
+            );
+        }
+        Ok(view.iter().copied().collect())
+    }
+}
+
+/// The keyword names of [`controller_config`], in signature order.
+const CONTROLLER_PARAMS: [&str; 8] = [
+    "step",
+    "closed_position",
+    "open_position",
+    "fstar_window",
+    "fstar_bounds",
+    "confirm_frames",
+    "slip_margin",
+    "timeout_steps",
+];
+
+/// Set one controller parameter from its Python value.
+fn set_param(c: &mut ControllerConfig, key: &str, v: &Bound<'_, PyAny>) -> Result<()> {
+    match key {
+        "step" => c.step = param::real(v, key)?,
+        "closed_position" => c.closed_position = param::real(v, key)?,
+        "open_position" => c.open_position = param::real(v, key)?,
+        "fstar_window" => c.fstar_window = param::count(v, key, MAX_FSTAR_WINDOW as u64)? as usize,
+        "fstar_bounds" => c.fstar_bounds = param::pair(v, key)?,
+        "confirm_frames" => {
+            c.confirm_frames = param::count(v, key, MAX_CONFIRM_FRAMES as u64)? as u32
+        }
+        "slip_margin" => c.slip_margin = param::optional_real(v, key)?,
+        "timeout_steps" => c.timeout_steps = param::optional_count(v, key, MAX_TIMEOUT_STEPS)?,
+        _ => unreachable!("set_param: {key}"),
+    }
+    Ok(())
+}
+
+/// The controller configuration from Python keywords: `step` and
+/// `closed_position` are required, the others default to
+/// [`ControllerConfig::default`]. An unknown or missing keyword is a TypeError
+/// (as for any Python call); a bad value an InvalidInputError naming it.
+fn controller_config(kwargs: Option<&Bound<'_, PyDict>>, func: &str) -> PyResult<ControllerConfig> {
+    let mut config = ControllerConfig::default();
+    let mut missing = vec!["step", "closed_position"];
+    if let Some(kwargs) = kwargs {
+        for (k, v) in kwargs.iter() {
+            let key: String = k.extract()?;
+            let Some(&name) = CONTROLLER_PARAMS.iter().find(|&&p| p == key) else {
+                return Err(PyTypeError::new_err(format!(
+                    "{func}() got an unexpected keyword argument '{key}'"
+                )));
+            };
+            missing.retain(|&m| m != name);
+            set_param(&mut config, name, &v)?;
+        }
+    }
+    if !missing.is_empty() {
+        return Err(PyTypeError::new_err(format!(
+            "{func}() missing required keyword argument(s): {}",
+            missing.join(", ")
+        )));
+    }
     config.validate()?;
     Ok(config)
+}
+
+/// The configuration as `(keyword, value)` pairs, in [`CONTROLLER_PARAMS`] order.
+fn config_items<'py>(
+    c: &ControllerConfig,
+    py: Python<'py>,
+) -> PyResult<Vec<(&'static str, Bound<'py, PyAny>)>> {
+    let values = [
+        c.step.into_pyobject(py)?.into_any(),
+        c.closed_position.into_pyobject(py)?.into_any(),
+        c.open_position.into_pyobject(py)?.into_any(),
+        c.fstar_window.into_pyobject(py)?.into_any(),
+        c.fstar_bounds.into_pyobject(py)?.into_any(),
+        c.confirm_frames.into_pyobject(py)?.into_any(),
+        c.slip_margin.into_pyobject(py)?.into_any(),
+        c.timeout_steps.into_pyobject(py)?.into_any(),
+    ];
+    Ok(CONTROLLER_PARAMS.into_iter().zip(values).collect())
+}
+
+/// A value read from a control input: a real number, or NaN for anything else
+/// (None, a string, an array of more than one element): such a tick counts as a
+/// non-finite tick and never moves the gripper.
+fn reading(obj: &Bound<'_, PyAny>) -> f64 {
+    obj.extract::<f64>().unwrap_or(f64::NAN)
 }
 
 /// Grasp-termination controller (SPEC section 5): close one `step` per call while
@@ -63,16 +226,20 @@ fn make_config(
 ///     open_position: fully open position (!= closed_position); the closing
 ///         direction is sign(closed_position - open_position).
 ///     fstar_window: the latched target is the median of the last
-///         fstar_window finite F̂* predictions collected in approach (>= 1).
-///     fstar_bounds: (lo, hi) clamp of the latched target in N (lo <= hi).
-///     confirm_frames: consecutive frames with F̂z <= F̂* needed to stop (>= 1).
+///         fstar_window finite F̂* predictions collected in approach
+///         (1 to 10000).
+///     fstar_bounds: (lo, hi) clamp of the latched target in N (lo <= hi); any
+///         sequence of two numbers.
+///     confirm_frames: consecutive frames with F̂z <= F̂* needed to stop
+///         (1 to 1000000).
 ///     slip_margin: in holding, F̂z > F̂* + slip_margin resumes closing
 ///         (N, >= 0; None disables).
-///     timeout_steps: closing calls allowed without stopping (>= 1; None
+///     timeout_steps: closing calls allowed without stopping (1 to 10**9; None
 ///         disables); the call that reaches it faults with "timeout".
 ///
 /// Raises:
-///     InvalidInputError: a parameter is out of range (the message names it).
+///     InvalidInputError: a parameter is out of range or of the wrong type (the
+///         message names it).
 #[pyclass(name = "TerminationController", module = "zerotouch._core")]
 pub struct PyTerminationController {
     inner: TerminationController,
@@ -81,29 +248,9 @@ pub struct PyTerminationController {
 #[pymethods]
 impl PyTerminationController {
     #[new]
-    #[pyo3(signature = (*, step, closed_position, open_position=0.0, fstar_window=5,
-        fstar_bounds=(-40.0, -0.05), confirm_frames=1, slip_margin=None, timeout_steps=None))]
-    #[allow(clippy::too_many_arguments)]
-    fn new(
-        step: f64,
-        closed_position: f64,
-        open_position: f64,
-        fstar_window: i64,
-        fstar_bounds: (f64, f64),
-        confirm_frames: i64,
-        slip_margin: Option<f64>,
-        timeout_steps: Option<i64>,
-    ) -> PyResult<Self> {
-        let config = make_config(
-            step,
-            closed_position,
-            open_position,
-            fstar_window,
-            fstar_bounds,
-            confirm_frames,
-            slip_margin,
-            timeout_steps,
-        )?;
+    #[pyo3(signature = (**kwargs))]
+    fn new(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
+        let config = controller_config(kwargs, "TerminationController")?;
         Ok(PyTerminationController {
             inner: TerminationController::new(config)?,
         })
@@ -116,11 +263,21 @@ impl PyTerminationController {
     ///     fstar_hat: current F̂* prediction, N (collected in approach when finite).
     ///     gripper: measured gripper position.
     ///
+    /// An input that is not a real number (None, a string, ...) is read as NaN:
+    /// the tick is a non-finite tick (it never moves the gripper, and a closing
+    /// tick counts toward timeout_steps). step never raises.
+    ///
     /// Returns:
     ///     The commanded gripper position (NaN only if no finite position has
     ///     been seen since construction or reset).
-    fn step(&mut self, fz_hat: f64, fstar_hat: f64, gripper: f64) -> f64 {
-        self.inner.step(fz_hat, fstar_hat, gripper)
+    fn step(
+        &mut self,
+        fz_hat: &Bound<'_, PyAny>,
+        fstar_hat: &Bound<'_, PyAny>,
+        gripper: &Bound<'_, PyAny>,
+    ) -> f64 {
+        self.inner
+            .step(reading(fz_hat), reading(fstar_hat), reading(gripper))
     }
 
     /// Latch the target (median of the window, clamped to fstar_bounds) and
@@ -135,13 +292,13 @@ impl PyTerminationController {
         self.inner.reset()
     }
 
-    /// "approach", "closing", "holding" or "fault".
+    /// "approach", "closing", "holding" or "fault" (see CONTROLLER_STATES).
     #[getter]
     fn state(&self) -> &'static str {
         self.inner.state().as_str()
     }
-    /// Why the current state was entered: "", "start_closing", "target_reached",
-    /// "no_target", "closed_without_target", "timeout" or "slip".
+    /// Why the current state was entered (see STOP_REASONS): "", "start_closing",
+    /// "target_reached", "no_target", "closed_without_target", "timeout" or "slip".
     #[getter]
     fn reason(&self) -> &'static str {
         self.inner.reason().as_str()
@@ -194,16 +351,10 @@ impl PyTerminationController {
     /// The configuration as keyword arguments (for a new controller or replay).
     #[getter]
     fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let c = self.inner.config();
         let d = PyDict::new(py);
-        d.set_item("step", c.step)?;
-        d.set_item("closed_position", c.closed_position)?;
-        d.set_item("open_position", c.open_position)?;
-        d.set_item("fstar_window", c.fstar_window)?;
-        d.set_item("fstar_bounds", c.fstar_bounds)?;
-        d.set_item("confirm_frames", c.confirm_frames)?;
-        d.set_item("slip_margin", c.slip_margin)?;
-        d.set_item("timeout_steps", c.timeout_steps)?;
+        for (k, v) in config_items(self.inner.config(), py)? {
+            d.set_item(k, v)?;
+        }
         Ok(d)
     }
     /// The closing increment (the `step` argument).
@@ -252,27 +403,321 @@ impl PyTerminationController {
         self.inner.config().timeout_steps
     }
 
-    fn __repr__(&self) -> String {
-        let c = self.inner.config();
-        format!(
-            "TerminationController(state={:?}, target={:?}, reason={:?}, step={}, closed_position={}, open_position={})",
-            self.inner.state().as_str(),
-            self.inner.target(),
-            self.inner.reason().as_str(),
-            c.step,
-            c.closed_position,
-            c.open_position
-        )
+    fn __repr__(&self, py: Python<'_>) -> PyResult<String> {
+        let mut parts = vec![
+            format!("state={:?}", self.inner.state().as_str()),
+            format!("target={:?}", self.inner.target()),
+            format!("reason={:?}", self.inner.reason().as_str()),
+        ];
+        for (k, v) in config_items(self.inner.config(), py)? {
+            parts.push(format!("{k}={}", v.repr()?));
+        }
+        Ok(format!("TerminationController({})", parts.join(", ")))
     }
 }
 
-/// Per-episode closing-start offsets from either a per-episode int array or a
-/// per-frame bool array (first True frame of each episode; -1 if none).
+/// Declare a frozen result class: `columns` are per-episode (one entry per
+/// episode, in ascending id order: attributes, `to_pandas()` columns and
+/// `row()` entries), `extra` fields are attributes only.
+macro_rules! result_class {
+    (
+        $(#[$meta:meta])*
+        $rust:ident as $py:literal;
+        columns { $($(#[$cmeta:meta])* $col:ident,)* }
+        extra { $($(#[$emeta:meta])* $extra:ident,)* }
+    ) => {
+        $(#[$meta])*
+        #[pyclass(frozen, get_all, module = "zerotouch._core", name = $py)]
+        pub(crate) struct $rust {
+            $($(#[$cmeta])* $col: Py<PyAny>,)*
+            $($(#[$emeta])* $extra: Py<PyAny>,)*
+        }
+
+        impl $rust {
+            /// A new handle on the same field objects (not every class uses it).
+            #[allow(dead_code)]
+            fn clone_ref(&self, py: Python<'_>) -> Self {
+                $rust {
+                    $($col: self.$col.clone_ref(py),)*
+                    $($extra: self.$extra.clone_ref(py),)*
+                }
+            }
+
+            /// The per-episode columns as `(name, array or list)` pairs.
+            fn column_items<'py>(&self, py: Python<'py>) -> Vec<(&'static str, Bound<'py, PyAny>)> {
+                vec![$((stringify!($col), self.$col.bind(py).clone()),)*]
+            }
+        }
+    };
+}
+
+/// The shared methods of the result classes (all per-episode results).
+macro_rules! result_methods {
+    ($rust:ident) => {
+        impl $rust {
+            fn len_impl(&self, py: Python<'_>) -> PyResult<usize> {
+                self.episode.bind(py).len()
+            }
+
+            fn to_pandas_impl<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+                let d = PyDict::new(py);
+                for (k, v) in self.column_items(py) {
+                    d.set_item(k, v)?;
+                }
+                py.import("pandas")?.getattr("DataFrame")?.call1((d,))
+            }
+
+            fn row_impl<'py>(&self, py: Python<'py>, episode: i64) -> PyResult<Bound<'py, PyDict>> {
+                let ids: Vec<i64> = self.episode.bind(py).extract()?;
+                let i = ids
+                    .iter()
+                    .position(|&e| e == episode)
+                    .ok_or_else(|| PyKeyError::new_err(episode))?;
+                let d = PyDict::new(py);
+                for (k, v) in self.column_items(py) {
+                    let item = v.get_item(i)?;
+                    let item = match item.getattr("item") {
+                        Ok(to_python) => to_python.call0()?,
+                        Err(_) => item,
+                    };
+                    d.set_item(k, item)?;
+                }
+                Ok(d)
+            }
+        }
+    };
+}
+
+/// One numpy column from per-episode records.
+fn column<T, R: numpy::Element>(py: Python<'_>, records: &[T], get: fn(&T) -> R) -> Py<PyAny> {
+    records
+        .iter()
+        .map(get)
+        .collect::<Vec<R>>()
+        .into_pyarray(py)
+        .into_any()
+        .unbind()
+}
+
+result_class! {
+    /// Per-episode outcome of zerotouch.control.replay, episodes in ascending id
+    /// order (frame fields are offsets within the episode, -1 = never).
+    PyReplayResult as "ReplayResult";
+    columns {
+        /// (E,) int64 episode ids, ascending.
+        episode,
+        /// (E,) int64 frame offset at which closing started (-1 never).
+        closing_start,
+        /// (E,) int64 frame offset of the first entry into "holding" (the frame
+        /// at which the rule stopped), -1 if it never stopped.
+        stop_frame,
+        /// (E,) int64 frame offset of the entry into "fault", -1 if none.
+        fault_frame,
+        /// list of the final state per episode (see CONTROLLER_STATES).
+        state,
+        /// list of the reason of the last transition per episode (see STOP_REASONS).
+        reason,
+        /// (E,) float64 latched F̂* in N (NaN if none).
+        target,
+        /// (E,) float64 held position at the end (NaN if none).
+        hold_position,
+        /// (E,) int64 number of transitions.
+        n_events,
+    }
+    extra {
+        /// (N,) float64 commanded position per frame, aligned with the input
+        /// frames, or None unless return_commands=True.
+        commands,
+    }
+}
+result_methods!(PyReplayResult);
+
+#[pymethods]
+impl PyReplayResult {
+    fn __len__(&self, py: Python<'_>) -> PyResult<usize> {
+        self.len_impl(py)
+    }
+
+    /// Number of episodes per final state.
+    ///
+    /// Returns:
+    ///     {state: count} over all four states.
+    fn counts<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let states: Vec<String> = self.state.bind(py).extract()?;
+        let d = PyDict::new(py);
+        for s in State::ALL {
+            let name = s.as_str();
+            d.set_item(name, states.iter().filter(|x| *x == name).count())?;
+        }
+        Ok(d)
+    }
+
+    /// One episode's per-episode entries as Python scalars.
+    ///
+    /// Raises:
+    ///     KeyError: no such episode.
+    fn row<'py>(&self, py: Python<'py>, episode: i64) -> PyResult<Bound<'py, PyDict>> {
+        self.row_impl(py, episode)
+    }
+
+    /// The per-episode table as a pandas DataFrame (needs pandas; commands is
+    /// left out).
+    fn to_pandas<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.to_pandas_impl(py)
+    }
+
+    fn __repr__(&self, py: Python<'_>) -> PyResult<String> {
+        Ok(format!(
+            "ReplayResult(episodes={}, counts={})",
+            self.len_impl(py)?,
+            self.counts(py)?.repr()?
+        ))
+    }
+}
+
+impl PyReplayResult {
+    fn new(
+        py: Python<'_>,
+        episodes: &Episodes,
+        starts: Vec<i64>,
+        r: &[ReplayEpisode],
+        commands: Option<Vec<f64>>,
+    ) -> PyResult<Self> {
+        let ints = |f: fn(&ReplayEpisode) -> i64| column(py, r, f);
+        let floats = |f: fn(&ReplayEpisode) -> f64| column(py, r, f);
+        let names = |f: fn(&ReplayEpisode) -> &'static str| -> PyResult<Py<PyAny>> {
+            Ok(PyList::new(py, r.iter().map(f))?.into_any().unbind())
+        };
+        Ok(PyReplayResult {
+            episode: episodes.ids().to_vec().into_pyarray(py).into_any().unbind(),
+            closing_start: starts.into_pyarray(py).into_any().unbind(),
+            stop_frame: ints(|x| x.stop_frame),
+            fault_frame: ints(|x| x.fault_frame),
+            state: names(|x| x.final_state.as_str())?,
+            reason: names(|x| x.reason.as_str())?,
+            target: floats(|x| x.target),
+            hold_position: floats(|x| x.hold_position),
+            n_events: ints(|x| x.n_events as i64),
+            commands: match commands {
+                Some(c) => c.into_pyarray(py).into_any().unbind(),
+                None => py.None(),
+            },
+        })
+    }
+}
+
+result_class! {
+    /// Per-episode force crossings (zerotouch.control.crossing_analysis) and
+    /// their aggregate. Frame fields are offsets within the episode (-1 = none),
+    /// index fields positions in the per-frame input arrays (-1 = none); error
+    /// fields are NaN where an episode lacks either crossing.
+    PyCrossingAnalysis as "CrossingAnalysis";
+    columns {
+        /// (E,) int64 episode ids, ascending.
+        episode,
+        /// (E,) int64 frame offset at which closing starts (-1 = none).
+        closing_start,
+        /// (E,) float64 reference F*, N (NaN = none).
+        fstar,
+        /// (E,) float64 latched F̂*, N (NaN = none).
+        fstar_hat,
+        /// (E,) int64 first frame >= closing start with F̂z <= F̂*.
+        predicted_frame,
+        /// (E,) int64 first frame >= closing start with Fz <= F*.
+        reference_frame,
+        /// (E,) int64 input position of the predicted crossing.
+        predicted_index,
+        /// (E,) int64 input position of the reference crossing.
+        reference_index,
+        /// (E,) float64 predicted_frame - reference_frame (positive = the rule
+        /// stops late).
+        error_frames,
+        /// (E,) float64 the same in seconds (NaN without timing).
+        error_seconds,
+        /// (E,) float64 recorded Fz at the predicted crossing, N.
+        fz_at_predicted,
+        /// (E,) float64 fz_at_predicted - F*, N (negative = the rule stops with
+        /// more compression than the target).
+        force_error,
+    }
+    extra {
+        /// The aggregate dict (see zerotouch.control.crossing_analysis).
+        summary,
+    }
+}
+result_methods!(PyCrossingAnalysis);
+
+#[pymethods]
+impl PyCrossingAnalysis {
+    fn __len__(&self, py: Python<'_>) -> PyResult<usize> {
+        self.len_impl(py)
+    }
+
+    /// One episode's entries (e.g. to pass as crossing= when plotting).
+    ///
+    /// Args:
+    ///     episode: the episode id.
+    ///
+    /// Returns:
+    ///     {field: value} for that episode.
+    ///
+    /// Raises:
+    ///     KeyError: no such episode.
+    fn row<'py>(&self, py: Python<'py>, episode: i64) -> PyResult<Bound<'py, PyDict>> {
+        self.row_impl(py, episode)
+    }
+
+    /// The per-episode table as a pandas DataFrame (needs pandas).
+    fn to_pandas<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.to_pandas_impl(py)
+    }
+
+    /// The same result with `summary` replaced (a new object).
+    fn with_summary(&self, py: Python<'_>, summary: Bound<'_, PyDict>) -> Self {
+        PyCrossingAnalysis {
+            summary: summary.into_any().unbind(),
+            ..self.clone_ref(py)
+        }
+    }
+
+    fn __repr__(&self, py: Python<'_>) -> PyResult<String> {
+        Ok(format!("CrossingAnalysis(episodes={})", self.len_impl(py)?))
+    }
+}
+
+impl PyCrossingAnalysis {
+    fn new(py: Python<'_>, episodes: &Episodes, r: &[CrossingEpisode]) -> Self {
+        let ints = |f: fn(&CrossingEpisode) -> i64| column(py, r, f);
+        let floats = |f: fn(&CrossingEpisode) -> f64| column(py, r, f);
+        PyCrossingAnalysis {
+            episode: episodes.ids().to_vec().into_pyarray(py).into_any().unbind(),
+            closing_start: ints(|x| x.closing_start),
+            fstar: floats(|x| x.fstar),
+            fstar_hat: floats(|x| x.fstar_hat),
+            predicted_frame: ints(|x| x.predicted_frame),
+            reference_frame: ints(|x| x.reference_frame),
+            predicted_index: ints(|x| x.predicted_index),
+            reference_index: ints(|x| x.reference_index),
+            error_frames: floats(|x| x.error_frames),
+            error_seconds: floats(|x| x.error_seconds),
+            fz_at_predicted: floats(|x| x.fz_at_predicted),
+            force_error: floats(|x| x.force_error),
+            summary: PyDict::new(py).into_any().unbind(),
+        }
+    }
+}
+
+/// Per-episode closing-start offsets from a mapping {episode id: offset}
+/// (missing ids -> -1), a per-episode int array, or a per-frame bool array
+/// (first True frame of each episode; -1 if none).
 fn closing_start_offsets(
     obj: &Bound<'_, PyAny>,
     episodes: &Episodes,
     n_frames: usize,
 ) -> PyResult<Vec<i64>> {
+    if let Ok(map) = obj.cast::<PyDict>() {
+        return per_episode(map, episodes, "closing_start", -1i64);
+    }
     let is_bool = obj
         .getattr("dtype")
         .and_then(|d| d.getattr("kind"))
@@ -291,64 +736,53 @@ fn closing_start_offsets(
     }
 }
 
+/// A mapping {episode id: value} as a Vec aligned with the ascending ids.
+fn per_episode<T: for<'a, 'py> FromPyObject<'a, 'py> + Copy>(
+    map: &Bound<'_, PyDict>,
+    episodes: &Episodes,
+    name: &str,
+    fill: T,
+) -> PyResult<Vec<T>> {
+    episodes
+        .ids()
+        .iter()
+        .map(|&id| match map.get_item(id)? {
+            None => Ok(fill),
+            Some(v) => v.extract::<T>().map_err(|_| {
+                let found = v.repr().map(|r| r.to_string()).unwrap_or_default();
+                Error::invalid(name, format!("a number for episode {id}"), found).into()
+            }),
+        })
+        .collect()
+}
+
 /// Replay recorded episodes through the controller (see zerotouch.control.replay).
 #[pyfunction]
-#[pyo3(signature = (fz_hat, fstar_hat, gripper, episode_index, closing_start, *, step,
-    closed_position, open_position=0.0, fstar_window=5, fstar_bounds=(-40.0, -0.05),
-    confirm_frames=1, slip_margin=None, timeout_steps=None, return_commands=false))]
+#[pyo3(signature = (fz_hat, fstar_hat, gripper, episode_index, closing_start, *,
+    return_commands=false, **config))]
 #[allow(clippy::too_many_arguments)]
-fn replay_episodes<'py>(
-    py: Python<'py>,
-    fz_hat: &Bound<'py, PyAny>,
-    fstar_hat: &Bound<'py, PyAny>,
-    gripper: &Bound<'py, PyAny>,
-    episode_index: &Bound<'py, PyAny>,
-    closing_start: &Bound<'py, PyAny>,
-    step: f64,
-    closed_position: f64,
-    open_position: f64,
-    fstar_window: i64,
-    fstar_bounds: (f64, f64),
-    confirm_frames: i64,
-    slip_margin: Option<f64>,
-    timeout_steps: Option<i64>,
+fn replay_episodes(
+    py: Python<'_>,
+    fz_hat: &Bound<'_, PyAny>,
+    fstar_hat: &Bound<'_, PyAny>,
+    gripper: &Bound<'_, PyAny>,
+    episode_index: &Bound<'_, PyAny>,
+    closing_start: &Bound<'_, PyAny>,
     return_commands: bool,
-) -> PyResult<Bound<'py, PyTuple>> {
-    let config = make_config(
-        step,
-        closed_position,
-        open_position,
-        fstar_window,
-        fstar_bounds,
-        confirm_frames,
-        slip_margin,
-        timeout_steps,
-    )?;
-    let fz_hat = f32_array(fz_hat, "fz_hat", &[1])?;
-    let fstar_hat = f32_array(fstar_hat, "fstar_hat", &[1])?;
-    let gripper = f32_array(gripper, "gripper", &[1])?;
+    config: Option<&Bound<'_, PyDict>>,
+) -> PyResult<PyReplayResult> {
+    let config = controller_config(config, "replay")?;
+    let z = param::f64_vec(fz_hat, "fz_hat")?;
+    let s = param::f64_vec(fstar_hat, "fstar_hat")?;
+    let g = param::f64_vec(gripper, "gripper")?;
     let episode_index = i64_array(episode_index, "episode_index", &[1])?;
-    let (vz, vs, vg, ve) = (
-        fz_hat.as_array(),
-        fstar_hat.as_array(),
-        gripper.as_array(),
-        episode_index.as_array(),
-    );
-    let (z, s, g, e) = (
-        contiguous(&vz),
-        contiguous(&vs),
-        contiguous(&vg),
-        contiguous(&ve),
-    );
+    let ve = episode_index.as_array();
+    let e = contiguous(&ve);
     let n = z.len();
     let episodes = Episodes::for_frames(&e, n)?;
     let starts = closing_start_offsets(closing_start, &episodes, n)?;
     let (results, commands) = detach(py, || -> Result<_> {
-        let mut commands = if return_commands {
-            Some(vec![f64::NAN; n])
-        } else {
-            None
-        };
+        let mut commands = return_commands.then(|| vec![f64::NAN; n]);
         let r = replay(
             &z,
             &s,
@@ -360,102 +794,89 @@ fn replay_episodes<'py>(
         )?;
         Ok((r, commands))
     })?;
-    let ids = episodes.ids().to_vec().into_pyarray(py);
-    let stop: Vec<i64> = results.iter().map(|r| r.stop_frame).collect();
-    let fault: Vec<i64> = results.iter().map(|r| r.fault_frame).collect();
-    let states: Vec<&str> = results.iter().map(|r| r.final_state.as_str()).collect();
-    let reasons: Vec<&str> = results.iter().map(|r| r.reason.as_str()).collect();
-    let target: Vec<f64> = results.iter().map(|r| r.target).collect();
-    let hold: Vec<f64> = results.iter().map(|r| r.hold_position).collect();
-    let n_events: Vec<i64> = results.iter().map(|r| r.n_events as i64).collect();
-    let commands: Option<Bound<'py, PyArray1<f64>>> = commands.map(|c| c.into_pyarray(py));
-    PyTuple::new(
-        py,
-        [
-            ids.into_any(),
-            starts.into_pyarray(py).into_any(),
-            stop.into_pyarray(py).into_any(),
-            fault.into_pyarray(py).into_any(),
-            PyList::new(py, states)?.into_any(),
-            PyList::new(py, reasons)?.into_any(),
-            target.into_pyarray(py).into_any(),
-            hold.into_pyarray(py).into_any(),
-            n_events.into_pyarray(py).into_any(),
-            commands.map_or_else(|| py.None().into_bound(py), |c| c.into_any()),
-        ],
-    )
+    PyReplayResult::new(py, &episodes, starts, &results, commands)
 }
 
 /// Per-episode predicted vs reference force crossings (see zerotouch.control).
 #[pyfunction]
 #[pyo3(signature = (fz, fz_hat, fstar_hat, episode_index, closing_start, fstar_reference,
-    *, fstar_window=5, fstar_bounds=(-40.0, -0.05)))]
+    *, fstar_window=None, fstar_bounds=None, timestamp=None, sample_rate=None))]
 #[allow(clippy::too_many_arguments)]
-fn crossing_episodes<'py>(
-    py: Python<'py>,
-    fz: &Bound<'py, PyAny>,
-    fz_hat: &Bound<'py, PyAny>,
-    fstar_hat: &Bound<'py, PyAny>,
-    episode_index: &Bound<'py, PyAny>,
-    closing_start: &Bound<'py, PyAny>,
-    fstar_reference: &Bound<'py, PyAny>,
-    fstar_window: i64,
-    fstar_bounds: (f64, f64),
-) -> PyResult<Bound<'py, PyTuple>> {
-    if fstar_window < 1 {
-        return Err(Error::invalid("fstar_window", ">= 1", fstar_window).into());
-    }
-    let fz = f32_array(fz, "fz", &[1])?;
-    let fz_hat = f32_array(fz_hat, "fz_hat", &[1])?;
-    let fstar_hat = f32_array(fstar_hat, "fstar_hat", &[1])?;
+fn crossing_episodes(
+    py: Python<'_>,
+    fz: &Bound<'_, PyAny>,
+    fz_hat: &Bound<'_, PyAny>,
+    fstar_hat: &Bound<'_, PyAny>,
+    episode_index: &Bound<'_, PyAny>,
+    closing_start: &Bound<'_, PyAny>,
+    fstar_reference: &Bound<'_, PyAny>,
+    fstar_window: Option<&Bound<'_, PyAny>>,
+    fstar_bounds: Option<&Bound<'_, PyAny>>,
+    timestamp: Option<&Bound<'_, PyAny>>,
+    sample_rate: Option<&Bound<'_, PyAny>>,
+) -> PyResult<PyCrossingAnalysis> {
+    let defaults = ControllerConfig::default();
+    let window = match fstar_window.filter(|w| !w.is_none()) {
+        Some(w) => param::count(w, "fstar_window", MAX_FSTAR_WINDOW as u64)? as usize,
+        None => defaults.fstar_window,
+    };
+    check_fstar_window(window)?;
+    let bounds = match fstar_bounds.filter(|b| !b.is_none()) {
+        Some(b) => param::pair(b, "fstar_bounds")?,
+        None => DEFAULT_FSTAR_BOUNDS,
+    };
+    check_fstar_bounds(bounds)?;
     let episode_index = i64_array(episode_index, "episode_index", &[1])?;
-    let fstar = f32_array(fstar_reference, "fstar_reference", &[1])?;
-    let (va, vb, vc, ve, vf) = (
-        fz.as_array(),
-        fz_hat.as_array(),
-        fstar_hat.as_array(),
-        episode_index.as_array(),
-        fstar.as_array(),
-    );
-    let (a, b, c, e) = (
-        contiguous(&va),
-        contiguous(&vb),
-        contiguous(&vc),
-        contiguous(&ve),
-    );
-    let f: Vec<f64> = vf.iter().map(|&v| v as f64).collect();
+    let a = param::f64_vec(fz, "fz")?;
+    let b = param::f64_vec(fz_hat, "fz_hat")?;
+    let c = param::f64_vec(fstar_hat, "fstar_hat")?;
+    let ve = episode_index.as_array();
+    let e = contiguous(&ve);
     let n = a.len();
     let episodes = Episodes::for_frames(&e, n)?;
     let starts = closing_start_offsets(closing_start, &episodes, n)?;
-    let window = fstar_window as usize;
+    let f = match fstar_reference.cast::<PyDict>() {
+        Ok(map) => per_episode(map, &episodes, "fstar_reference", f64::NAN)?,
+        Err(_) => param::f64_vec(fstar_reference, "fstar_reference")?,
+    };
+    let times = match timestamp.filter(|t| !t.is_none()) {
+        Some(t) => Some(param::f64_vec(t, "timestamp")?),
+        None => None,
+    };
+    let rate = match sample_rate.filter(|r| !r.is_none()) {
+        Some(r) => Some(param::real(r, "sample_rate")?),
+        None => None,
+    };
+    let timing = match (&times, rate) {
+        (Some(_), Some(_)) => {
+            return Err(
+                Error::invalid("timestamp", "None when sample_rate is given", "an array").into(),
+            )
+        }
+        (Some(t), None) => Timing::Timestamps(t),
+        (None, Some(r)) => Timing::SampleRate(r),
+        (None, None) => Timing::None,
+    };
     let r = detach(py, || {
-        crossing_analysis(&a, &b, &c, &episodes, &starts, &f, window, fstar_bounds)
+        crossing_analysis(&a, &b, &c, &episodes, &starts, &f, window, bounds, timing)
     })?;
-    let col_i = |get: fn(&crate::control::CrossingEpisode) -> i64| -> Vec<i64> {
-        r.iter().map(get).collect()
-    };
-    let col_f = |get: fn(&crate::control::CrossingEpisode) -> f64| -> Vec<f64> {
-        r.iter().map(get).collect()
-    };
-    PyTuple::new(
-        py,
-        [
-            episodes.ids().to_vec().into_pyarray(py).into_any(),
-            col_i(|x| x.closing_start).into_pyarray(py).into_any(),
-            col_f(|x| x.fstar_hat).into_pyarray(py).into_any(),
-            col_f(|x| x.fstar).into_pyarray(py).into_any(),
-            col_i(|x| x.predicted_frame).into_pyarray(py).into_any(),
-            col_i(|x| x.reference_frame).into_pyarray(py).into_any(),
-            col_i(|x| x.predicted_index).into_pyarray(py).into_any(),
-            col_i(|x| x.reference_index).into_pyarray(py).into_any(),
-            col_f(|x| x.fz_at_predicted).into_pyarray(py).into_any(),
-        ],
-    )
+    Ok(PyCrossingAnalysis::new(py, &episodes, &r))
 }
 
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyTerminationController>()?;
+    m.add_class::<PyReplayResult>()?;
+    m.add_class::<PyCrossingAnalysis>()?;
     m.add_function(wrap_pyfunction!(replay_episodes, m)?)?;
     m.add_function(wrap_pyfunction!(crossing_episodes, m)?)?;
+    m.add(
+        "CONTROLLER_STATES",
+        PyTuple::new(m.py(), State::ALL.map(State::as_str))?,
+    )?;
+    m.add(
+        "STOP_REASONS",
+        PyTuple::new(m.py(), crate::control::Reason::ALL.map(|r| r.as_str()))?,
+    )?;
+    m.add("DEFAULT_FSTAR_BOUNDS", DEFAULT_FSTAR_BOUNDS)?;
     Ok(())
 }
