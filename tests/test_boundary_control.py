@@ -233,3 +233,90 @@ def test_results_are_typed_frozen_and_documented() -> None:
         for name in ("episode", "closing_start"):
             doc = getattr(cls, name).__doc__
             assert doc and "(E,)" in doc, (cls, name)
+
+
+# ------------------------------------------------------------- closing="command"
+
+
+def test_command_mode_closes_a_stalled_servo_to_the_target() -> None:
+    # A position servo with stiffness k stalls at contact (0.3): the force is
+    # -k * (command - 0.3). Measured mode never builds force; command mode does.
+    k, target = 10.0, -2.0
+    outcome = {}
+    for mode in ("measured", "command"):
+        ctl = TerminationController(step=0.05, closed_position=1.0, closing=mode,
+                                    timeout_steps=50)
+        assert ctl.closing == mode and ctl.config["closing"] == mode
+        ctl.step(0.0, target, 0.3)
+        ctl.start_closing()
+        cmd = 0.3
+        for _ in range(60):
+            fz = -k * max(cmd - 0.3, 0.0)
+            cmd = ctl.step(fz, math.nan, 0.3)
+        outcome[mode] = (ctl.state, ctl.reason, ctl.held_position)
+    assert outcome["measured"][:2] == ("fault", "timeout")
+    assert outcome["command"][:2] == ("holding", "target_reached")
+    # Held: the command that built the target force (not the stalled 0.3).
+    assert outcome["command"][2] == pytest.approx(0.3 + 2.0 / k, abs=0.05 + 1e-9)
+    assert _core.CLOSING_MODES == ("measured", "command")
+    with pytest.raises(InvalidInputError) as exc:
+        TerminationController(**BASE, closing="cmd")
+    _named(exc, "closing")
+
+
+anyval = st.one_of(st.floats(-3, 3), st.just(math.nan), st.just(math.inf), st.none())
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    mode=st.sampled_from(["measured", "command"]),
+    closed_up=st.booleans(),
+    step=st.floats(0.01, 0.5),
+    confirm=st.integers(1, 3),
+    slip=st.one_of(st.none(), st.floats(0.0, 1.0)),
+    timeout=st.one_of(st.none(), st.integers(1, 30)),
+    start=st.integers(0, 6),
+    frames=st.lists(st.tuples(anyval, anyval, anyval), min_size=1, max_size=50),
+)
+def test_safety_properties_in_both_modes(mode: str, closed_up: bool, step: float,
+                                         confirm: int, slip: float | None,
+                                         timeout: int | None, start: int,
+                                         frames: list[tuple[Any, Any, Any]]) -> None:
+    closed, open_ = (1.0, 0.0) if closed_up else (0.0, 1.0)
+    sign = 1.0 if closed_up else -1.0
+    ctl = TerminationController(step=step, closed_position=closed, open_position=open_,
+                                fstar_window=3, confirm_frames=confirm, slip_margin=slip,
+                                timeout_steps=timeout, closing=mode)
+    previous: float | None = None
+    closing_ticks = 0
+    for t, (fz, fs, g) in enumerate(frames):
+        if t == start:
+            ctl.start_closing()
+        before, held = ctl.state, ctl.held_position
+        cmd = ctl.step(fz, fs, g)
+        ok = all(isinstance(v, float) and math.isfinite(v) for v in (fz, g))
+        if before == "closing":
+            closing_ticks += 1
+            # The timeout fires on the timeout-th closing tick at the latest.
+            assert timeout is None or closing_ticks <= timeout
+        if math.isnan(cmd):
+            assert previous is None or (mode == "measured" and before == "closing")
+            continue
+        assert 0.0 <= cmd <= 1.0  # never beyond open/closed
+        if before == "holding" and ctl.state == "holding":
+            assert cmd == held  # hold position
+        if before in ("holding", "fault") and not ok:
+            assert cmd == held or held is None  # non-finite never moves
+        if mode == "command" and before == "closing" and t != start and previous is not None:
+            assert sign * (cmd - previous) >= -1e-12  # monotone toward closed
+            assert abs(cmd - previous) <= step * (1 + 1e-12)  # one step per tick
+            if not ok:
+                assert cmd == previous  # non-finite never moves
+        if mode == "measured" and before == ctl.state == "closing" and ok and cmd != previous:
+            assert abs(cmd - g) <= step * (1 + 1e-12)  # one step from the gripper
+        if ctl.state == "fault" and ctl.reason == "closed_without_target":
+            assert ctl.held_position == closed or (
+                mode == "measured" and g is not None and sign * (g - closed) >= 0)
+        previous = cmd
+    if ctl.state == "holding":
+        assert ctl.reason in ("target_reached",)

@@ -347,7 +347,7 @@ def test_config_getters_and_replay_config() -> None:
     assert ctl.config == {
         "step": 0.02, "closed_position": 0.0, "open_position": 0.08, "fstar_window": 3,
         "fstar_bounds": (-20.0, -0.1), "confirm_frames": 2, "slip_margin": 0.3,
-        "timeout_steps": 50,
+        "timeout_steps": 50, "closing": "measured",
     }
     assert (ctl.step_size, ctl.closed_position, ctl.open_position) == (0.02, 0.0, 0.08)
     assert (ctl.fstar_window, ctl.fstar_bounds, ctl.confirm_frames) == (3, (-20.0, -0.1), 2)

@@ -150,6 +150,7 @@ class TerminationController:
         confirm_frames: int = 1,
         slip_margin: float | None = None,
         timeout_steps: int | None = None,
+        closing: str = "measured",
     ) -> TerminationController: ...
     def step(self, fz_hat: float | None, fstar_hat: float | None, gripper: float | None) -> float: ...
     def start_closing(self) -> None: ...
@@ -192,6 +193,8 @@ class TerminationController:
     def slip_margin(self) -> float | None: ...
     @property
     def timeout_steps(self) -> int | None: ...
+    @property
+    def closing(self) -> str: ...
 
 @final
 class ReplayResult:
@@ -256,6 +259,7 @@ class CrossingAnalysis:
 CONTROLLER_STATES: tuple[str, ...]
 STOP_REASONS: tuple[str, ...]
 DEFAULT_FSTAR_BOUNDS: tuple[float, float]
+CLOSING_MODES: tuple[str, ...]
 
 def replay_episodes(
     fz_hat: Any,
@@ -273,6 +277,7 @@ def replay_episodes(
     confirm_frames: int = 1,
     slip_margin: float | None = None,
     timeout_steps: int | None = None,
+    closing: str = "measured",
 ) -> ReplayResult: ...
 def crossing_episodes(
     fz: Any,

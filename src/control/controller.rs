@@ -90,6 +90,45 @@ impl fmt::Display for State {
     }
 }
 
+/// What a closing command steps from (SPEC section 7 `closing=`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum Closing {
+    /// One step from the measured position (SPEC section 5 as written).
+    #[default]
+    Measured,
+    /// One step from the previous closing command (position-servo grippers that
+    /// stall at contact); the first closing command of a closing phase steps from
+    /// the measured position, the first after a slip from the held position.
+    Command,
+}
+
+impl Closing {
+    /// Every mode (Python `CLOSING_MODES`).
+    pub const ALL: [Closing; 2] = [Closing::Measured, Closing::Command];
+
+    /// The mode's name as exposed to Python.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Closing::Measured => "measured",
+            Closing::Command => "command",
+        }
+    }
+
+    /// The mode named `name`; the error names the `closing` argument.
+    pub fn parse(name: &str) -> Result<Closing> {
+        Closing::ALL
+            .into_iter()
+            .find(|c| c.as_str() == name)
+            .ok_or_else(|| {
+                Error::invalid(
+                    "closing",
+                    "\"measured\" or \"command\"",
+                    format!("{name:?}"),
+                )
+            })
+    }
+}
+
 /// Why the controller entered its current state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Reason {
@@ -174,6 +213,8 @@ pub struct ControllerConfig {
     pub slip_margin: Option<f64>,
     /// Closing calls allowed without stopping (1..=[`MAX_TIMEOUT_STEPS`]); None disables.
     pub timeout_steps: Option<u64>,
+    /// What a closing command steps from.
+    pub closing: Closing,
 }
 
 impl Default for ControllerConfig {
@@ -188,6 +229,7 @@ impl Default for ControllerConfig {
             confirm_frames: 1,
             slip_margin: None,
             timeout_steps: None,
+            closing: Closing::Measured,
         }
     }
 }
@@ -340,6 +382,9 @@ pub struct TerminationController {
     held: Option<f64>,
     /// The last finite command returned by `step`.
     last_command: Option<f64>,
+    /// `closing = Command`: the previous closing command (None until the first
+    /// closing tick of a closing phase).
+    reference: Option<f64>,
     /// Ring buffer of the last `fstar_window` finite F̂* predictions.
     window: Vec<f64>,
     window_head: usize,
@@ -365,6 +410,7 @@ impl TerminationController {
             target: None,
             held: None,
             last_command: None,
+            reference: None,
             window: vec![f64::NAN; config.fstar_window],
             window_head: 0,
             window_len: 0,
@@ -386,6 +432,7 @@ impl TerminationController {
         self.target = None;
         self.held = None;
         self.last_command = None;
+        self.reference = None;
         self.window_head = 0;
         self.window_len = 0;
         self.confirm = 0;
@@ -462,6 +509,7 @@ impl TerminationController {
                 self.target = Some(t);
                 self.confirm = 0;
                 self.closing_steps = 0;
+                self.reference = None;
                 self.transition(self.step_count, State::Closing, Reason::StartClosing);
             }
             None => {
@@ -508,6 +556,8 @@ impl TerminationController {
                         self.safe_command(gripper)
                     }
                     Some(margin) if fz_hat > target + margin => {
+                        // Command mode resumes from the held command.
+                        self.reference = self.held;
                         self.held = None;
                         self.confirm = 0;
                         self.closing_steps = 0;
@@ -548,11 +598,20 @@ impl TerminationController {
     fn closing_step(&mut self, index: u64, fz_hat: f64, gripper: f64) -> f64 {
         self.closing_steps += 1;
         let timed_out = matches!(self.config.timeout_steps, Some(n) if self.closing_steps >= n);
+        let by_command = self.config.closing == Closing::Command;
         if !(fz_hat.is_finite() && gripper.is_finite()) {
             // No decision on bad input: do not move, break the confirmation run.
             self.non_finite_steps += 1;
             self.confirm = 0;
-            let command = self.safe_command(gripper);
+            let command = match self.reference {
+                // Command mode: repeat the previous command.
+                Some(r) if by_command => r,
+                _ => self.safe_command(gripper),
+            };
+            if by_command && command.is_finite() {
+                // The first closing tick: the next command steps from this one.
+                self.reference = Some(command);
+            }
             if timed_out {
                 self.held = command.is_finite().then_some(command);
                 self.transition(index, State::Fault, Reason::Timeout);
@@ -560,27 +619,42 @@ impl TerminationController {
             return command;
         }
         let measured = self.config.clamp_position(gripper);
+        // The position the next command steps from, and the one held on a stop.
+        let base = match self.reference {
+            Some(r) if by_command => r,
+            _ => measured,
+        };
         let target = self.target.unwrap_or(f64::NAN);
         let stop = fz_hat <= target;
         if stop {
             self.confirm += 1;
             if self.confirm >= self.config.confirm_frames {
-                self.held = Some(measured);
+                self.held = Some(base);
                 self.transition(index, State::Holding, Reason::TargetReached);
-                return measured;
+                return base;
             }
         } else {
             self.confirm = 0;
         }
-        if !stop && self.config.at_closed(gripper) {
-            self.held = Some(measured);
+        let closed = self.config.at_closed(gripper) || (by_command && self.config.at_closed(base));
+        if !stop && closed {
+            self.held = Some(base);
             self.transition(index, State::Fault, Reason::ClosedWithoutTarget);
-            return measured;
+            return base;
         }
         if timed_out {
-            self.held = Some(measured);
+            self.held = Some(base);
             self.transition(index, State::Fault, Reason::Timeout);
-            return measured;
+            return base;
+        }
+        if by_command {
+            // One step from the previous command (from the measured position on
+            // the first closing tick), clamped to the open-closed interval.
+            let command = self
+                .config
+                .clamp_position(base + self.config.direction() * self.config.step);
+            self.reference = Some(command);
+            return command;
         }
         // Keep closing (also while a stop awaits confirmation): one `step` from the
         // measured position, clamped to the open-closed interval.
@@ -860,6 +934,52 @@ mod tests {
     }
 
     #[test]
+    fn command_mode_integrates_the_command_on_a_stalled_gripper() {
+        // The measured position stalls at 0.3 (contact); F̂z follows the command.
+        let mut c = TerminationController::new(ControllerConfig {
+            closing: Closing::Command,
+            slip_margin: Some(0.5),
+            ..cfg(0.1, 1.0, 0.0)
+        })
+        .unwrap();
+        c.step(0.0, -2.0, 0.3);
+        c.start_closing();
+        let mut cmds = vec![];
+        for fz in [0.0, -0.5, -1.0, -1.5, -2.0] {
+            cmds.push(c.step(fz, f64::NAN, 0.3));
+        }
+        let expected = [0.4, 0.5, 0.6, 0.7, 0.7];
+        for (a, b) in cmds.iter().zip(expected) {
+            assert!((a - b).abs() < 1e-12, "{cmds:?}");
+        }
+        assert_eq!(
+            (c.state(), c.reason()),
+            (State::Holding, Reason::TargetReached)
+        );
+        // Holding keeps the squeezing command, not the measured position.
+        assert!((c.step(-2.0, 0.0, 0.3) - 0.7).abs() < 1e-12);
+        // Non-finite input: no motion.
+        assert!((c.step(f64::NAN, 0.0, 0.3) - 0.7).abs() < 1e-12);
+        // Slip: resume from the held command.
+        assert!((c.step(-1.0, 0.0, 0.3) - 0.8).abs() < 1e-12);
+        assert!((c.step(f64::NAN, 0.0, f64::NAN) - 0.8).abs() < 1e-12);
+        assert!((c.step(-1.0, 0.0, 0.3) - 0.9).abs() < 1e-12);
+        assert!((c.step(-1.0, 0.0, 0.3) - 1.0).abs() < 1e-12);
+        // The command reached closed without the target: fault, hold closed.
+        let mut last = 1.0;
+        for _ in 0..2 {
+            last = c.step(-1.0, 0.0, 0.3);
+        }
+        assert_eq!(last, 1.0);
+        assert_eq!(
+            (c.state(), c.reason()),
+            (State::Fault, Reason::ClosedWithoutTarget)
+        );
+        assert_eq!(Closing::parse("command").unwrap(), Closing::Command);
+        assert!(Closing::parse("x").is_err());
+    }
+
+    #[test]
     fn event_log_is_bounded() {
         let mut c = TerminationController::new(ControllerConfig {
             slip_margin: Some(0.0),
@@ -892,6 +1012,7 @@ mod tests {
             confirm in 1u32..3,
             slip in proptest::option::of(0.0f64..1.0),
             timeout in proptest::option::of(1u64..20),
+            by_command in any::<bool>(),
             start in 0usize..10,
             frames in proptest::collection::vec((value(), value(), value()), 1..60),
         ) {
@@ -900,7 +1021,9 @@ mod tests {
                 step, closed_position: closed, open_position: open,
                 fstar_window: 3, fstar_bounds: (-2.0, -0.1), confirm_frames: confirm,
                 slip_margin: slip, timeout_steps: timeout,
+                closing: if by_command { Closing::Command } else { Closing::Measured },
             }).unwrap();
+            let dir = if closed_up { 1.0 } else { -1.0 };
             let mut previous: Option<f64> = None;
             for (t, &(fz, fs, g)) in frames.iter().enumerate() {
                 if t == start { c.start_closing(); }
@@ -915,7 +1038,7 @@ mod tests {
                 if before == State::Holding && c.state() == State::Holding {
                     prop_assert_eq!(Some(cmd), held);
                 }
-                if g.is_finite() && c.held_position() != Some(cmd) {
+                if !by_command && g.is_finite() && c.held_position() != Some(cmd) {
                     prop_assert!(
                         (cmd - g.clamp(0.0, 1.0)).abs() <= step * (1.0 + 1e-12)
                             || Some(cmd) == previous
@@ -930,7 +1053,17 @@ mod tests {
                         prop_assert!((cmd - g).abs() <= step * (1.0 + 1e-12), "{} vs {}", cmd, g);
                     }
                 }
-                if before != State::Approach && !(fz.is_finite() && g.is_finite()) {
+                if by_command && before == State::Closing && t != start {
+                    // Command mode: monotone toward closed, one step at a time, from
+                    // the previous command; non-finite input repeats it.
+                    let p = previous.unwrap();
+                    prop_assert!(dir * (cmd - p) >= -1e-12);
+                    prop_assert!((cmd - p).abs() <= step * (1.0 + 1e-12));
+                    if !(fz.is_finite() && g.is_finite()) {
+                        prop_assert_eq!(cmd, p);
+                    }
+                }
+                if !by_command && before != State::Approach && !(fz.is_finite() && g.is_finite()) {
                     let expected = held.or(if g.is_finite() { Some(g.clamp(0.0, 1.0)) } else { previous });
                     prop_assert_eq!(Some(cmd), expected);
                 }

@@ -11,8 +11,8 @@ pub mod crossing;
 pub mod replay;
 
 pub use controller::{
-    check_count, check_fstar_bounds, check_fstar_window, latch_target, ControllerConfig, Event,
-    Reason, State, TerminationController, DEFAULT_FSTAR_BOUNDS, EVENT_LOG_CAPACITY,
+    check_count, check_fstar_bounds, check_fstar_window, latch_target, Closing, ControllerConfig,
+    Event, Reason, State, TerminationController, DEFAULT_FSTAR_BOUNDS, EVENT_LOG_CAPACITY,
     MAX_CONFIRM_FRAMES, MAX_FSTAR_WINDOW, MAX_TIMEOUT_STEPS,
 };
 pub use crossing::{crossing_analysis, CrossingEpisode, Timing};

@@ -15,8 +15,8 @@ use pyo3::types::{PyDict, PyList, PyTuple};
 use super::convert::{bool_array, contiguous, detach, i64_array};
 use crate::control::{
     check_fstar_bounds, check_fstar_window, closing_start_from_mask, crossing_analysis, replay,
-    ControllerConfig, CrossingEpisode, ReplayEpisode, State, TerminationController, Timing,
-    DEFAULT_FSTAR_BOUNDS, MAX_CONFIRM_FRAMES, MAX_FSTAR_WINDOW, MAX_TIMEOUT_STEPS,
+    Closing, ControllerConfig, CrossingEpisode, ReplayEpisode, State, TerminationController,
+    Timing, DEFAULT_FSTAR_BOUNDS, MAX_CONFIRM_FRAMES, MAX_FSTAR_WINDOW, MAX_TIMEOUT_STEPS,
 };
 use crate::episodes::Episodes;
 use crate::error::{Error, Result};
@@ -129,7 +129,7 @@ mod param {
 }
 
 /// The keyword names of [`controller_config`], in signature order.
-const CONTROLLER_PARAMS: [&str; 8] = [
+const CONTROLLER_PARAMS: [&str; 9] = [
     "step",
     "closed_position",
     "open_position",
@@ -138,6 +138,7 @@ const CONTROLLER_PARAMS: [&str; 8] = [
     "confirm_frames",
     "slip_margin",
     "timeout_steps",
+    "closing",
 ];
 
 /// Set one controller parameter from its Python value.
@@ -153,6 +154,12 @@ fn set_param(c: &mut ControllerConfig, key: &str, v: &Bound<'_, PyAny>) -> Resul
         }
         "slip_margin" => c.slip_margin = param::optional_real(v, key)?,
         "timeout_steps" => c.timeout_steps = param::optional_count(v, key, MAX_TIMEOUT_STEPS)?,
+        "closing" => {
+            c.closing = match v.extract::<String>() {
+                Ok(name) => Closing::parse(&name)?,
+                Err(_) => return Err(Error::invalid(key, "\"measured\" or \"command\"", v)),
+            }
+        }
         _ => unreachable!("set_param: {key}"),
     }
     Ok(())
@@ -201,6 +208,7 @@ fn config_items<'py>(
         c.confirm_frames.into_pyobject(py)?.into_any(),
         c.slip_margin.into_pyobject(py)?.into_any(),
         c.timeout_steps.into_pyobject(py)?.into_any(),
+        c.closing.as_str().into_pyobject(py)?.into_any(),
     ];
     Ok(CONTROLLER_PARAMS.into_iter().zip(values).collect())
 }
@@ -236,6 +244,10 @@ fn reading(obj: &Bound<'_, PyAny>) -> f64 {
 ///         (N, >= 0; None disables).
 ///     timeout_steps: closing calls allowed without stopping (1 to 10**9; None
 ///         disables); the call that reaches it faults with "timeout".
+///     closing: "measured" (default; each closing command is one step from the
+///         measured position, SPEC section 5) or "command" (one step from the
+///         previous command: position-servo grippers that stall at contact; the
+///         held position is then the last command, which keeps the squeeze).
 ///
 /// Raises:
 ///     InvalidInputError: a parameter is out of range or of the wrong type (the
@@ -401,6 +413,11 @@ impl PyTerminationController {
     #[getter]
     fn timeout_steps(&self) -> Option<u64> {
         self.inner.config().timeout_steps
+    }
+    /// "measured" or "command": what a closing command steps from.
+    #[getter]
+    fn closing(&self) -> &'static str {
+        self.inner.config().closing.as_str()
     }
 
     fn __repr__(&self, py: Python<'_>) -> PyResult<String> {
@@ -878,5 +895,9 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
         PyTuple::new(m.py(), crate::control::Reason::ALL.map(|r| r.as_str()))?,
     )?;
     m.add("DEFAULT_FSTAR_BOUNDS", DEFAULT_FSTAR_BOUNDS)?;
+    m.add(
+        "CLOSING_MODES",
+        PyTuple::new(m.py(), Closing::ALL.map(Closing::as_str))?,
+    )?;
     Ok(())
 }
