@@ -8,11 +8,13 @@
 //! - [`metrics`]: the paper's episode-level offline metrics.
 //! - [`control`]: the grasp-termination controller.
 //! - [`model`]: the ContactDecoder forward pass and checkpoint loader.
+//! - [`kernels`]: fp32 / bf16 (AVX512-BF16, AMX) GEMM and attention kernels.
 //! - [`vision`]: the DINOv2 ViT visual encoder and its image preprocessing.
 
 pub mod control;
 pub mod episodes;
 pub mod error;
+pub mod kernels;
 pub mod labels;
 pub mod metrics;
 pub mod model;

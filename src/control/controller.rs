@@ -20,6 +20,13 @@
 //! finite position has ever been seen since construction or [`TerminationController::reset`]
 //! is there no safe position to command; `step` then returns NaN, which a caller
 //! must not forward to the hardware.
+//!
+//! At most one step per tick. While closing, a command that moves the gripper is
+//! at most one `step` from the measured position. A measured position outside
+//! `[open, closed]` by more than one step (a glitch or a calibration offset) admits
+//! no such command inside the interval: the tick repeats the previous command
+//! (no new motion; NaN if no command was ever issued), and still counts toward
+//! `timeout_steps`.
 
 use std::collections::VecDeque;
 use std::fmt;
@@ -29,6 +36,20 @@ use crate::error::{Error, Result};
 /// The number of transitions the event log keeps (the most recent ones; older
 /// ones are dropped and counted in [`TerminationController::events_dropped`]).
 pub const EVENT_LOG_CAPACITY: usize = 256;
+
+/// The default `fstar_bounds` clamp of the latched target, N (SPEC section 6): the
+/// one source of this default (exported to Python as `DEFAULT_FSTAR_BOUNDS`).
+pub const DEFAULT_FSTAR_BOUNDS: (f64, f64) = (-40.0, -0.05);
+
+/// Largest `fstar_window`: the controller allocates two buffers of this many
+/// f64 at construction (and replay one controller per episode), so the bound
+/// keeps a typo from exhausting memory. 10 000 frames is minutes of approach at
+/// camera rates.
+pub const MAX_FSTAR_WINDOW: usize = 10_000;
+/// Largest `confirm_frames` (a count; no allocation).
+pub const MAX_CONFIRM_FRAMES: u32 = 1_000_000;
+/// Largest `timeout_steps` (a count; 10^9 ticks is 11 days at 1 kHz).
+pub const MAX_TIMEOUT_STEPS: u64 = 1_000_000_000;
 
 /// Controller state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -44,6 +65,14 @@ pub enum State {
 }
 
 impl State {
+    /// Every state, in the order of the state machine (Python `CONTROLLER_STATES`).
+    pub const ALL: [State; 4] = [
+        State::Approach,
+        State::Closing,
+        State::Holding,
+        State::Fault,
+    ];
+
     /// The state's name as exposed to Python.
     pub fn as_str(self) -> &'static str {
         match self {
@@ -58,6 +87,45 @@ impl State {
 impl fmt::Display for State {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.as_str())
+    }
+}
+
+/// What a closing command steps from (SPEC section 7 `closing=`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum Closing {
+    /// One step from the measured position (SPEC section 5 as written).
+    #[default]
+    Measured,
+    /// One step from the previous closing command (position-servo grippers that
+    /// stall at contact); the first closing command of a closing phase steps from
+    /// the measured position, the first after a slip from the held position.
+    Command,
+}
+
+impl Closing {
+    /// Every mode (Python `CLOSING_MODES`).
+    pub const ALL: [Closing; 2] = [Closing::Measured, Closing::Command];
+
+    /// The mode's name as exposed to Python.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Closing::Measured => "measured",
+            Closing::Command => "command",
+        }
+    }
+
+    /// The mode named `name`; the error names the `closing` argument.
+    pub fn parse(name: &str) -> Result<Closing> {
+        Closing::ALL
+            .into_iter()
+            .find(|c| c.as_str() == name)
+            .ok_or_else(|| {
+                Error::invalid(
+                    "closing",
+                    "\"measured\" or \"command\"",
+                    format!("{name:?}"),
+                )
+            })
     }
 }
 
@@ -82,6 +150,17 @@ pub enum Reason {
 }
 
 impl Reason {
+    /// Every reason (Python `STOP_REASONS`; `""` first).
+    pub const ALL: [Reason; 7] = [
+        Reason::None,
+        Reason::StartClosing,
+        Reason::TargetReached,
+        Reason::NoTarget,
+        Reason::ClosedWithoutTarget,
+        Reason::Timeout,
+        Reason::Slip,
+    ];
+
     /// The reason's name as exposed to Python (`""` for [`Reason::None`]).
     pub fn as_str(self) -> &'static str {
         match self {
@@ -123,16 +202,19 @@ pub struct ControllerConfig {
     pub closed_position: f64,
     /// Fully open position (!= closed).
     pub open_position: f64,
-    /// Number of recent finite F̂* predictions whose median is latched (>= 1).
+    /// Number of recent finite F̂* predictions whose median is latched
+    /// (1..=[`MAX_FSTAR_WINDOW`]).
     pub fstar_window: usize,
     /// `(lo, hi)` clamp for the latched target, N (lo <= hi).
     pub fstar_bounds: (f64, f64),
-    /// Consecutive frames with F̂z <= F̂* needed to stop (>= 1).
+    /// Consecutive frames with F̂z <= F̂* needed to stop (1..=[`MAX_CONFIRM_FRAMES`]).
     pub confirm_frames: u32,
     /// In holding, F̂z > F̂* + margin resumes closing (>= 0); None disables.
     pub slip_margin: Option<f64>,
-    /// Closing calls allowed without stopping (>= 1); None disables.
+    /// Closing calls allowed without stopping (1..=[`MAX_TIMEOUT_STEPS`]); None disables.
     pub timeout_steps: Option<u64>,
+    /// What a closing command steps from.
+    pub closing: Closing,
 }
 
 impl Default for ControllerConfig {
@@ -143,10 +225,11 @@ impl Default for ControllerConfig {
             closed_position: 1.0,
             open_position: 0.0,
             fstar_window: 5,
-            fstar_bounds: (-40.0, -0.05),
+            fstar_bounds: DEFAULT_FSTAR_BOUNDS,
             confirm_frames: 1,
             slip_margin: None,
             timeout_steps: None,
+            closing: Closing::Measured,
         }
     }
 }
@@ -178,17 +261,13 @@ impl ControllerConfig {
                 self.closed_position,
             ));
         }
-        if self.fstar_window < 1 {
-            return Err(Error::invalid("fstar_window", ">= 1", self.fstar_window));
-        }
+        check_fstar_window(self.fstar_window)?;
         check_fstar_bounds(self.fstar_bounds)?;
-        if self.confirm_frames < 1 {
-            return Err(Error::invalid(
-                "confirm_frames",
-                ">= 1",
-                self.confirm_frames,
-            ));
-        }
+        check_count(
+            "confirm_frames",
+            self.confirm_frames as u64,
+            MAX_CONFIRM_FRAMES as u64,
+        )?;
         if let Some(m) = self.slip_margin {
             if !(m.is_finite() && m >= 0.0) {
                 return Err(Error::invalid(
@@ -198,8 +277,14 @@ impl ControllerConfig {
                 ));
             }
         }
-        if self.timeout_steps == Some(0) {
-            return Err(Error::invalid("timeout_steps", ">= 1 or None", 0));
+        if let Some(t) = self.timeout_steps {
+            if !(1..=MAX_TIMEOUT_STEPS).contains(&t) {
+                return Err(Error::invalid(
+                    "timeout_steps",
+                    format!("an integer in [1, {MAX_TIMEOUT_STEPS}] or None"),
+                    t,
+                ));
+            }
         }
         Ok(())
     }
@@ -229,6 +314,24 @@ impl ControllerConfig {
     fn at_closed(&self, measured: f64) -> bool {
         self.direction() * (self.closed_position - measured) <= 0.0
     }
+}
+
+/// Check a count parameter: an integer in `[1, max]`.
+pub fn check_count(name: &str, value: u64, max: u64) -> Result<()> {
+    if (1..=max).contains(&value) {
+        Ok(())
+    } else {
+        Err(Error::invalid(
+            name,
+            format!("an integer in [1, {max}]"),
+            value,
+        ))
+    }
+}
+
+/// Check an F̂* window length: `1..=MAX_FSTAR_WINDOW`.
+pub fn check_fstar_window(fstar_window: usize) -> Result<()> {
+    check_count("fstar_window", fstar_window as u64, MAX_FSTAR_WINDOW as u64)
 }
 
 /// Check an F̂* clamp: finite `(lo, hi)` with `lo <= hi`.
@@ -274,6 +377,9 @@ pub struct TerminationController {
     held: Option<f64>,
     /// The last finite command returned by `step`.
     last_command: Option<f64>,
+    /// `closing = Command`: the previous closing command (None until the first
+    /// closing tick of a closing phase).
+    reference: Option<f64>,
     /// Ring buffer of the last `fstar_window` finite F̂* predictions.
     window: Vec<f64>,
     window_head: usize,
@@ -299,6 +405,7 @@ impl TerminationController {
             target: None,
             held: None,
             last_command: None,
+            reference: None,
             window: vec![f64::NAN; config.fstar_window],
             window_head: 0,
             window_len: 0,
@@ -320,6 +427,7 @@ impl TerminationController {
         self.target = None;
         self.held = None;
         self.last_command = None;
+        self.reference = None;
         self.window_head = 0;
         self.window_len = 0;
         self.confirm = 0;
@@ -396,6 +504,7 @@ impl TerminationController {
                 self.target = Some(t);
                 self.confirm = 0;
                 self.closing_steps = 0;
+                self.reference = None;
                 self.transition(self.step_count, State::Closing, Reason::StartClosing);
             }
             None => {
@@ -442,6 +551,8 @@ impl TerminationController {
                         self.safe_command(gripper)
                     }
                     Some(margin) if fz_hat > target + margin => {
+                        // Command mode resumes from the held command.
+                        self.reference = self.held;
                         self.held = None;
                         self.confirm = 0;
                         self.closing_steps = 0;
@@ -482,11 +593,20 @@ impl TerminationController {
     fn closing_step(&mut self, index: u64, fz_hat: f64, gripper: f64) -> f64 {
         self.closing_steps += 1;
         let timed_out = matches!(self.config.timeout_steps, Some(n) if self.closing_steps >= n);
+        let by_command = self.config.closing == Closing::Command;
         if !(fz_hat.is_finite() && gripper.is_finite()) {
             // No decision on bad input: do not move, break the confirmation run.
             self.non_finite_steps += 1;
             self.confirm = 0;
-            let command = self.safe_command(gripper);
+            let command = match self.reference {
+                // Command mode: repeat the previous command.
+                Some(r) if by_command => r,
+                _ => self.safe_command(gripper),
+            };
+            if by_command && command.is_finite() {
+                // The first closing tick: the next command steps from this one.
+                self.reference = Some(command);
+            }
             if timed_out {
                 self.held = command.is_finite().then_some(command);
                 self.transition(index, State::Fault, Reason::Timeout);
@@ -494,32 +614,56 @@ impl TerminationController {
             return command;
         }
         let measured = self.config.clamp_position(gripper);
+        // The position the next command steps from, and the one held on a stop.
+        let base = match self.reference {
+            Some(r) if by_command => r,
+            _ => measured,
+        };
         let target = self.target.unwrap_or(f64::NAN);
         let stop = fz_hat <= target;
         if stop {
             self.confirm += 1;
             if self.confirm >= self.config.confirm_frames {
-                self.held = Some(measured);
+                self.held = Some(base);
                 self.transition(index, State::Holding, Reason::TargetReached);
-                return measured;
+                return base;
             }
         } else {
             self.confirm = 0;
         }
-        if !stop && self.config.at_closed(gripper) {
-            self.held = Some(measured);
+        let closed = self.config.at_closed(gripper) || (by_command && self.config.at_closed(base));
+        if !stop && closed {
+            self.held = Some(base);
             self.transition(index, State::Fault, Reason::ClosedWithoutTarget);
-            return measured;
+            return base;
         }
         if timed_out {
-            self.held = Some(measured);
+            self.held = Some(base);
             self.transition(index, State::Fault, Reason::Timeout);
-            return measured;
+            return base;
+        }
+        if by_command {
+            // One step from the previous command (from the measured position on
+            // the first closing tick), clamped to the open-closed interval.
+            let command = self
+                .config
+                .clamp_position(base + self.config.direction() * self.config.step);
+            self.reference = Some(command);
+            return command;
         }
         // Keep closing (also while a stop awaits confirmation): one `step` from the
         // measured position, clamped to the open-closed interval.
-        self.config
-            .clamp_position(gripper + self.config.direction() * self.config.step)
+        let command = self
+            .config
+            .clamp_position(gripper + self.config.direction() * self.config.step);
+        if (measured - gripper).abs() <= self.config.step {
+            command
+        } else {
+            // The measured position is outside [open, closed] by more than a step:
+            // no command in the interval is one step from it, so do not move:
+            // repeat the previous command (NaN if there is none, see the module docs).
+            self.last_command.unwrap_or(f64::NAN)
+        }
     }
 }
 
@@ -725,6 +869,112 @@ mod tests {
     }
 
     #[test]
+    fn size_parameters_are_bounded() {
+        let d = ControllerConfig::default();
+        for (c, name) in [
+            (
+                ControllerConfig {
+                    fstar_window: MAX_FSTAR_WINDOW + 1,
+                    ..d
+                },
+                "fstar_window",
+            ),
+            (
+                ControllerConfig {
+                    fstar_window: 1 << 40,
+                    ..d
+                },
+                "fstar_window",
+            ),
+            (
+                ControllerConfig {
+                    confirm_frames: MAX_CONFIRM_FRAMES + 1,
+                    ..d
+                },
+                "confirm_frames",
+            ),
+            (
+                ControllerConfig {
+                    timeout_steps: Some(MAX_TIMEOUT_STEPS + 1),
+                    ..d
+                },
+                "timeout_steps",
+            ),
+        ] {
+            match TerminationController::new(c) {
+                Err(Error::InvalidArgument { name: n, .. }) => assert_eq!(n, name),
+                other => panic!("{name}: {other:?}"),
+            }
+        }
+        let max = ControllerConfig {
+            fstar_window: MAX_FSTAR_WINDOW,
+            confirm_frames: MAX_CONFIRM_FRAMES,
+            timeout_steps: Some(MAX_TIMEOUT_STEPS),
+            ..d
+        };
+        assert!(TerminationController::new(max).is_ok());
+    }
+
+    #[test]
+    fn measured_position_far_outside_the_range_does_not_jump() {
+        // open 0, closed 1, step 0.25; a glitch reports -0.5 while closing from 0.5:
+        // no position in [0, 1] is one step from -0.5, so the command stays.
+        let mut c = TerminationController::new(cfg(0.25, 1.0, 0.0)).unwrap();
+        assert_eq!(c.step(0.0, -2.0, 0.5), 0.5);
+        c.start_closing();
+        assert_eq!(c.step(0.0, 0.0, -0.5), 0.5);
+        // Within one step outside: one step from the measured position.
+        assert_eq!(c.step(0.0, 0.0, -0.1), 0.15);
+        assert_eq!(c.state(), State::Closing);
+    }
+
+    #[test]
+    fn command_mode_integrates_the_command_on_a_stalled_gripper() {
+        // The measured position stalls at 0.3 (contact); F̂z follows the command.
+        let mut c = TerminationController::new(ControllerConfig {
+            closing: Closing::Command,
+            slip_margin: Some(0.5),
+            ..cfg(0.1, 1.0, 0.0)
+        })
+        .unwrap();
+        c.step(0.0, -2.0, 0.3);
+        c.start_closing();
+        let mut cmds = vec![];
+        for fz in [0.0, -0.5, -1.0, -1.5, -2.0] {
+            cmds.push(c.step(fz, f64::NAN, 0.3));
+        }
+        let expected = [0.4, 0.5, 0.6, 0.7, 0.7];
+        for (a, b) in cmds.iter().zip(expected) {
+            assert!((a - b).abs() < 1e-12, "{cmds:?}");
+        }
+        assert_eq!(
+            (c.state(), c.reason()),
+            (State::Holding, Reason::TargetReached)
+        );
+        // Holding keeps the squeezing command, not the measured position.
+        assert!((c.step(-2.0, 0.0, 0.3) - 0.7).abs() < 1e-12);
+        // Non-finite input: no motion.
+        assert!((c.step(f64::NAN, 0.0, 0.3) - 0.7).abs() < 1e-12);
+        // Slip: resume from the held command.
+        assert!((c.step(-1.0, 0.0, 0.3) - 0.8).abs() < 1e-12);
+        assert!((c.step(f64::NAN, 0.0, f64::NAN) - 0.8).abs() < 1e-12);
+        assert!((c.step(-1.0, 0.0, 0.3) - 0.9).abs() < 1e-12);
+        assert!((c.step(-1.0, 0.0, 0.3) - 1.0).abs() < 1e-12);
+        // The command reached closed without the target: fault, hold closed.
+        let mut last = 1.0;
+        for _ in 0..2 {
+            last = c.step(-1.0, 0.0, 0.3);
+        }
+        assert_eq!(last, 1.0);
+        assert_eq!(
+            (c.state(), c.reason()),
+            (State::Fault, Reason::ClosedWithoutTarget)
+        );
+        assert_eq!(Closing::parse("command").unwrap(), Closing::Command);
+        assert!(Closing::parse("x").is_err());
+    }
+
+    #[test]
     fn event_log_is_bounded() {
         let mut c = TerminationController::new(ControllerConfig {
             slip_margin: Some(0.0),
@@ -757,6 +1007,7 @@ mod tests {
             confirm in 1u32..3,
             slip in proptest::option::of(0.0f64..1.0),
             timeout in proptest::option::of(1u64..20),
+            by_command in any::<bool>(),
             start in 0usize..10,
             frames in proptest::collection::vec((value(), value(), value()), 1..60),
         ) {
@@ -765,7 +1016,9 @@ mod tests {
                 step, closed_position: closed, open_position: open,
                 fstar_window: 3, fstar_bounds: (-2.0, -0.1), confirm_frames: confirm,
                 slip_margin: slip, timeout_steps: timeout,
+                closing: if by_command { Closing::Command } else { Closing::Measured },
             }).unwrap();
+            let dir = if closed_up { 1.0 } else { -1.0 };
             let mut previous: Option<f64> = None;
             for (t, &(fz, fs, g)) in frames.iter().enumerate() {
                 if t == start { c.start_closing(); }
@@ -780,10 +1033,32 @@ mod tests {
                 if before == State::Holding && c.state() == State::Holding {
                     prop_assert_eq!(Some(cmd), held);
                 }
-                if g.is_finite() && c.held_position() != Some(cmd) {
-                    prop_assert!((cmd - g.clamp(0.0, 1.0)).abs() <= step * (1.0 + 1e-12));
+                if !by_command && g.is_finite() && c.held_position() != Some(cmd) {
+                    prop_assert!(
+                        (cmd - g.clamp(0.0, 1.0)).abs() <= step * (1.0 + 1e-12)
+                            || Some(cmd) == previous
+                    );
+                    // While closing, a command that moves is at most one step from
+                    // where the gripper is.
+                    if before == State::Closing
+                        && c.state() == State::Closing
+                        && Some(cmd) != previous
+                        && fz.is_finite()
+                    {
+                        prop_assert!((cmd - g).abs() <= step * (1.0 + 1e-12), "{} vs {}", cmd, g);
+                    }
                 }
-                if before != State::Approach && !(fz.is_finite() && g.is_finite()) {
+                if by_command && before == State::Closing && t != start {
+                    // Command mode: monotone toward closed, one step at a time, from
+                    // the previous command; non-finite input repeats it.
+                    let p = previous.unwrap();
+                    prop_assert!(dir * (cmd - p) >= -1e-12);
+                    prop_assert!((cmd - p).abs() <= step * (1.0 + 1e-12));
+                    if !(fz.is_finite() && g.is_finite()) {
+                        prop_assert_eq!(cmd, p);
+                    }
+                }
+                if !by_command && before != State::Approach && !(fz.is_finite() && g.is_finite()) {
                     let expected = held.or(if g.is_finite() { Some(g.clamp(0.0, 1.0)) } else { previous });
                     prop_assert_eq!(Some(cmd), expected);
                 }

@@ -2,9 +2,10 @@
 
 use super::checkpoint::VarBuilder;
 use super::config::{Config, Variant};
-use super::layers::{attention_rows, gelu_inplace, sigmoid, LayerNorm, Linear, Strided};
+use super::layers::{attention_rows_on, gelu_inplace, sigmoid, LayerNorm, Linear, Strided};
 use super::workspace::{none, sized, Exec, Workspace};
 use crate::error::{Error, Result};
+use crate::kernels::KernelPath;
 
 fn linear(vb: &VarBuilder<'_, '_>, outputs: usize, inputs: usize) -> Result<Linear> {
     let weight = vb.get("weight", &[outputs, inputs])?;
@@ -171,7 +172,7 @@ impl Block {
             keys: t,
             heads: self.heads,
         };
-        mha(exec, heads, t, o, scores, None);
+        mha(exec, self.qkv.kernel(), heads, t, o, scores, None);
         linear_residual(exec, &self.self_proj, o, t, x);
     }
 
@@ -221,7 +222,7 @@ impl Block {
             keys: n,
             heads: self.heads,
         };
-        mha(exec, heads, t, o, scores, map);
+        mha(exec, self.cross_kv.kernel(), heads, t, o, scores, map);
         linear_residual(exec, &self.cross_proj, o, t, sized(&mut ws.x, t * d));
     }
 
@@ -305,6 +306,7 @@ struct Heads<'a> {
 /// Multi-head attention of `t` queries, split over query rows.
 fn mha(
     exec: Exec,
+    path: KernelPath,
     a: Heads<'_>,
     t: usize,
     out: &mut [f32],
@@ -330,7 +332,7 @@ fn mha(
         (map, map_width),
         |r, out, scores, map| {
             let map = (!map.is_empty()).then_some(map);
-            attention_rows(q, k, v, r.start, r.len(), n, heads, out, scores, map)
+            attention_rows_on(path, q, k, v, r.start, r.len(), n, heads, out, scores, map)
         },
     );
 }

@@ -10,6 +10,7 @@ use serde_json::{Map, Value};
 
 use super::convert::{detach, f32_array};
 use crate::error::Error;
+use crate::kernels::Precision;
 use crate::model::config::{Config, ARCHITECTURE_KEYS, METADATA_KEY};
 use crate::model::{ContactDecoder as Decoder, Prediction as Outputs, Variant};
 
@@ -102,6 +103,11 @@ impl PyContactDecoder {
     /// Args:
     ///     path: a ``.safetensors`` file (str or os.PathLike).
     ///     num_threads: threads used by :meth:`predict` (default: all cores).
+    ///     precision: ``"fp32"`` (default) or ``"bf16"``: bf16 weights and
+    ///         activations in the matrix products (fp32 accumulation, softmax,
+    ///         LayerNorm), on AMX tiles or AVX512-BF16, whichever the CPU has;
+    ///         without bf16 support it falls back to fp32 with a warning.
+    ///         :attr:`kernel` names the path in use.
     ///
     /// Returns:
     ///     The loaded ContactDecoder.
@@ -111,11 +117,15 @@ impl PyContactDecoder {
     ///     CheckpointError: the file is not a valid checkpoint; the message names
     ///         the tensor or config key and the expected versus found value.
     #[staticmethod]
-    #[pyo3(signature = (path, *, num_threads = None))]
+    #[pyo3(
+        signature = (path, *, num_threads = None, precision = None),
+        text_signature = "(path, *, num_threads=None, precision='fp32')"
+    )]
     fn load(
         py: Python<'_>,
         path: &Bound<'_, PyAny>,
         num_threads: Option<&Bound<'_, PyAny>>,
+        precision: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let path: PathBuf = path
             .extract()
@@ -124,8 +134,44 @@ impl PyContactDecoder {
             .filter(|n| !n.is_none())
             .map(|n| thread_count(n))
             .transpose()?;
-        let inner = detach(py, || Decoder::load(&path, num_threads))?;
+        let precision = match precision.filter(|p| !p.is_none()) {
+            None => Precision::Fp32,
+            Some(p) => {
+                let expected = "\"fp32\" or \"bf16\"";
+                let name: String = p
+                    .extract()
+                    .map_err(|_| Error::invalid("precision", expected, type_of(p)))?;
+                Precision::parse(&name)
+                    .ok_or_else(|| Error::invalid("precision", expected, format!("{name:?}")))?
+            }
+        };
+        let (inner, fell_back) = detach(py, || {
+            let mut inner = Decoder::load(&path, num_threads)?;
+            let fell_back = inner.set_precision(precision);
+            Ok::<_, Error>((inner, fell_back))
+        })?;
+        if fell_back {
+            PyErr::warn(
+                py,
+                &py.get_type::<pyo3::exceptions::PyRuntimeWarning>(),
+                c"precision=\"bf16\": this CPU has no AVX512-BF16 or AMX-BF16; running in fp32",
+                1,
+            )?;
+        }
         Ok(PyContactDecoder { inner })
+    }
+
+    /// The matrix-product kernel in use: ``"amx-bf16"``, ``"avx512-bf16"``,
+    /// ``"fp32-avx512"`` or ``"fp32-faer"``.
+    #[getter]
+    fn kernel(&self) -> &'static str {
+        self.inner.kernel().as_str()
+    }
+
+    /// The precision of the matrix products: ``"fp32"`` or ``"bf16"``.
+    #[getter]
+    fn precision(&self) -> &'static str {
+        self.inner.precision().as_str()
     }
 
     /// The architecture configuration (the SPEC keys of ``zerotouch_config``).
