@@ -129,7 +129,7 @@ impl VitConfig {
         check_size("config.json patch_size", c.patch_size)?;
         check_size("config.json image_size", c.image_size)?;
         check_size("config.json num_channels", c.num_channels)?;
-        if c.hidden_size % c.num_attention_heads != 0 {
+        if !c.hidden_size.is_multiple_of(c.num_attention_heads) {
             return Err(Error::checkpoint(
                 "config.json num_attention_heads",
                 format!("a divisor of hidden_size {}", c.hidden_size),

@@ -210,8 +210,8 @@ impl VisualEncoder {
         let p = self.vit.config.patch_size;
         if h == 0
             || w == 0
-            || h % p != 0
-            || w % p != 0
+            || !h.is_multiple_of(p)
+            || !w.is_multiple_of(p)
             || h > MAX_PIXELS_SIDE
             || w > MAX_PIXELS_SIDE
         {

@@ -204,7 +204,7 @@ impl Preprocess {
         }
         if let Some([ch, cw]) = self.crop {
             for v in [ch, cw] {
-                if v == 0 || v > MAX_SIDE || v % patch != 0 {
+                if v == 0 || v > MAX_SIDE || !v.is_multiple_of(patch) {
                     return Err(Error::invalid(
                         "crop_size",
                         format!("a multiple of the patch size {patch} in [1, {MAX_SIDE}] or None"),

@@ -239,7 +239,7 @@ impl<'data> Tensors<'data> {
             ));
         }
         let heads = num_heads.unwrap_or(d / 64).max(1);
-        if d % heads != 0 {
+        if !d.is_multiple_of(heads) {
             return Err(Error::checkpoint(
                 "cls_token",
                 format!("a hidden size divisible by {heads} heads"),
