@@ -1048,10 +1048,11 @@ mod tests {
                         prop_assert!((cmd - g).abs() <= step * (1.0 + 1e-12), "{} vs {}", cmd, g);
                     }
                 }
-                if by_command && before == State::Closing && t != start {
-                    // Command mode: monotone toward closed, one step at a time, from
-                    // the previous command; non-finite input repeats it.
-                    let p = previous.unwrap();
+                // Command mode: monotone toward closed, one step at a time, from
+                // the previous command; non-finite input repeats it. (Without any
+                // earlier command, e.g. after ticks with an unknown position, the
+                // first one steps from the measured position, checked above.)
+                if let (true, Some(p)) = (by_command && before == State::Closing && t != start, previous) {
                     prop_assert!(dir * (cmd - p) >= -1e-12);
                     prop_assert!((cmd - p).abs() <= step * (1.0 + 1e-12));
                     if !(fz.is_finite() && g.is_finite()) {
