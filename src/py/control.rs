@@ -7,12 +7,14 @@
 //! `result_class!`: a field added there is a new attribute, a `to_pandas()`
 //! column and a `row()` entry at once.
 
-use numpy::{IntoPyArray, PyArrayMethods};
+use numpy::IntoPyArray;
 use pyo3::exceptions::{PyKeyError, PyTypeError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyTuple};
 
-use super::convert::{bool_array, contiguous, detach, i64_array};
+use super::convert::{
+    bool_array, contiguous, detach, f64_vec, float_pair, i64_array, optional, positive_int, real,
+};
 use crate::control::{
     check_fstar_bounds, check_fstar_window, closing_start_from_mask, crossing_analysis, replay,
     Closing, ControllerConfig, CrossingEpisode, ReplayEpisode, State, TerminationController,
@@ -20,113 +22,6 @@ use crate::control::{
 };
 use crate::episodes::Episodes;
 use crate::error::{Error, Result};
-
-/// Scalar-parameter conversions (kept local and small so they can be swapped
-/// for shared helpers): every failure is an `InvalidInputError` naming the
-/// argument, with expected vs found.
-mod param {
-    use super::*;
-
-    fn found(obj: &Bound<'_, PyAny>) -> String {
-        obj.repr()
-            .map(|r| r.to_string())
-            .unwrap_or_else(|_| "an unprintable object".into())
-    }
-
-    /// A real number (int, float, numpy scalar); not a bool or a string.
-    pub(super) fn real(obj: &Bound<'_, PyAny>, name: &str) -> Result<f64> {
-        if obj.is_instance_of::<pyo3::types::PyBool>() {
-            return Err(Error::invalid(name, "a real number", found(obj)));
-        }
-        obj.extract::<f64>()
-            .map_err(|_| Error::invalid(name, "a real number", found(obj)))
-    }
-
-    pub(super) fn optional_real(obj: &Bound<'_, PyAny>, name: &str) -> Result<Option<f64>> {
-        if obj.is_none() {
-            Ok(None)
-        } else {
-            real(obj, name).map(Some)
-        }
-    }
-
-    /// An integer in `[1, max]` (Python int or numpy integer; not a bool or float).
-    pub(super) fn count(obj: &Bound<'_, PyAny>, name: &str, max: u64) -> Result<u64> {
-        let expected = || format!("an integer in [1, {max}]");
-        if obj.is_instance_of::<pyo3::types::PyBool>() {
-            return Err(Error::invalid(name, expected(), found(obj)));
-        }
-        match obj.extract::<i64>() {
-            Ok(v) if v >= 1 && (v as u64) <= max => Ok(v as u64),
-            _ => Err(Error::invalid(name, expected(), found(obj))),
-        }
-    }
-
-    pub(super) fn optional_count(
-        obj: &Bound<'_, PyAny>,
-        name: &str,
-        max: u64,
-    ) -> Result<Option<u64>> {
-        if obj.is_none() {
-            Ok(None)
-        } else {
-            count(obj, name, max).map(Some).map_err(|_| {
-                Error::invalid(
-                    name,
-                    format!("an integer in [1, {max}] or None"),
-                    found(obj),
-                )
-            })
-        }
-    }
-
-    /// Any sequence of two real numbers (tuple, list, numpy array).
-    pub(super) fn pair(obj: &Bound<'_, PyAny>, name: &str) -> Result<(f64, f64)> {
-        let bad = || Error::invalid(name, "a sequence of two real numbers (lo, hi)", found(obj));
-        if obj.is_instance_of::<pyo3::types::PyString>() {
-            return Err(bad());
-        }
-        let items: Vec<Bound<'_, PyAny>> = obj
-            .try_iter()
-            .map_err(|_| bad())?
-            .collect::<PyResult<_>>()
-            .map_err(|_| bad())?;
-        match items.as_slice() {
-            [lo, hi] => Ok((
-                real(lo, name).map_err(|_| bad())?,
-                real(hi, name).map_err(|_| bad())?,
-            )),
-            _ => Err(bad()),
-        }
-    }
-
-    /// A 1-d float64 array-like, copied into a Vec (numbers only: bool and
-    /// integer input converts, strings and objects are an error).
-    pub(super) fn f64_vec(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
-        let py = obj.py();
-        let np = py.import("numpy")?;
-        let array = np
-            .getattr("asarray")?
-            .call1((obj,))
-            .map_err(|_| Error::invalid(name, "a numeric array-like", found(obj)))?;
-        let kind: String = array.getattr("dtype")?.getattr("kind")?.extract()?;
-        if !"biuf".contains(kind.as_str()) {
-            let dtype = array.getattr("dtype")?.str()?.to_string();
-            return Err(Error::invalid(name, "a numeric array", format!("dtype {dtype}")).into());
-        }
-        let array = array
-            .call_method1("astype", ("float64",))?
-            .cast_into::<numpy::PyArrayDyn<f64>>()?;
-        let readonly = array.readonly();
-        let view = readonly.as_array();
-        if view.ndim() != 1 {
-            return Err(
-                Error::invalid(name, "a 1-d array", format!("shape {:?}", view.shape())).into(),
-            );
-        }
-        Ok(view.iter().copied().collect())
-    }
-}
 
 /// The keyword names of [`controller_config`], in signature order.
 const CONTROLLER_PARAMS: [&str; 9] = [
@@ -142,22 +37,27 @@ const CONTROLLER_PARAMS: [&str; 9] = [
 ];
 
 /// Set one controller parameter from its Python value.
-fn set_param(c: &mut ControllerConfig, key: &str, v: &Bound<'_, PyAny>) -> Result<()> {
+fn set_param(c: &mut ControllerConfig, key: &str, v: &Bound<'_, PyAny>) -> PyResult<()> {
     match key {
-        "step" => c.step = param::real(v, key)?,
-        "closed_position" => c.closed_position = param::real(v, key)?,
-        "open_position" => c.open_position = param::real(v, key)?,
-        "fstar_window" => c.fstar_window = param::count(v, key, MAX_FSTAR_WINDOW as u64)? as usize,
-        "fstar_bounds" => c.fstar_bounds = param::pair(v, key)?,
+        "step" => c.step = real(v, key)?,
+        "closed_position" => c.closed_position = real(v, key)?,
+        "open_position" => c.open_position = real(v, key)?,
+        "fstar_window" => c.fstar_window = positive_int(v, key, MAX_FSTAR_WINDOW)?,
+        "fstar_bounds" => c.fstar_bounds = float_pair(v, key)?,
         "confirm_frames" => {
-            c.confirm_frames = param::count(v, key, MAX_CONFIRM_FRAMES as u64)? as u32
+            c.confirm_frames = positive_int(v, key, MAX_CONFIRM_FRAMES as usize)? as u32
         }
-        "slip_margin" => c.slip_margin = param::optional_real(v, key)?,
-        "timeout_steps" => c.timeout_steps = param::optional_count(v, key, MAX_TIMEOUT_STEPS)?,
+        "slip_margin" => c.slip_margin = optional(Some(v), |v| real(v, key))?,
+        "timeout_steps" => {
+            c.timeout_steps = optional(Some(v), |v| {
+                positive_int(v, key, MAX_TIMEOUT_STEPS as usize)
+            })?
+            .map(|n| n as u64)
+        }
         "closing" => {
             c.closing = match v.extract::<String>() {
                 Ok(name) => Closing::parse(&name)?,
-                Err(_) => return Err(Error::invalid(key, "\"measured\" or \"command\"", v)),
+                Err(_) => return Err(Error::invalid(key, "\"measured\" or \"command\"", v).into()),
             }
         }
         _ => unreachable!("set_param: {key}"),
@@ -724,6 +624,20 @@ impl PyCrossingAnalysis {
     }
 }
 
+/// The episodes of `episode_index` over `n_frames` frames, with their closing
+/// starts (see [`closing_start_offsets`]).
+fn episodes_and_starts(
+    episode_index: &Bound<'_, PyAny>,
+    closing_start: &Bound<'_, PyAny>,
+    n_frames: usize,
+) -> PyResult<(Episodes, Vec<i64>)> {
+    let ids = i64_array(episode_index, "episode_index", &[1])?;
+    let view = ids.as_array();
+    let episodes = Episodes::for_frames(&contiguous(&view), n_frames)?;
+    let starts = closing_start_offsets(closing_start, &episodes, n_frames)?;
+    Ok((episodes, starts))
+}
+
 /// Per-episode closing-start offsets from a mapping {episode id: offset}
 /// (missing ids -> -1), a per-episode int array, or a per-frame bool array
 /// (first True frame of each episode; -1 if none).
@@ -789,15 +703,11 @@ fn replay_episodes(
     config: Option<&Bound<'_, PyDict>>,
 ) -> PyResult<PyReplayResult> {
     let config = controller_config(config, "replay")?;
-    let z = param::f64_vec(fz_hat, "fz_hat")?;
-    let s = param::f64_vec(fstar_hat, "fstar_hat")?;
-    let g = param::f64_vec(gripper, "gripper")?;
-    let episode_index = i64_array(episode_index, "episode_index", &[1])?;
-    let ve = episode_index.as_array();
-    let e = contiguous(&ve);
+    let z = f64_vec(fz_hat, "fz_hat")?;
+    let s = f64_vec(fstar_hat, "fstar_hat")?;
+    let g = f64_vec(gripper, "gripper")?;
     let n = z.len();
-    let episodes = Episodes::for_frames(&e, n)?;
-    let starts = closing_start_offsets(closing_start, &episodes, n)?;
+    let (episodes, starts) = episodes_and_starts(episode_index, closing_start, n)?;
     let (results, commands) = detach(py, || -> Result<_> {
         let mut commands = return_commands.then(|| vec![f64::NAN; n]);
         let r = replay(
@@ -833,37 +743,25 @@ fn crossing_episodes(
     sample_rate: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<PyCrossingAnalysis> {
     let defaults = ControllerConfig::default();
-    let window = match fstar_window.filter(|w| !w.is_none()) {
-        Some(w) => param::count(w, "fstar_window", MAX_FSTAR_WINDOW as u64)? as usize,
-        None => defaults.fstar_window,
-    };
+    let window = optional(fstar_window, |w| {
+        positive_int(w, "fstar_window", MAX_FSTAR_WINDOW)
+    })?
+    .unwrap_or(defaults.fstar_window);
     check_fstar_window(window)?;
-    let bounds = match fstar_bounds.filter(|b| !b.is_none()) {
-        Some(b) => param::pair(b, "fstar_bounds")?,
-        None => DEFAULT_FSTAR_BOUNDS,
-    };
+    let bounds =
+        optional(fstar_bounds, |b| float_pair(b, "fstar_bounds"))?.unwrap_or(DEFAULT_FSTAR_BOUNDS);
     check_fstar_bounds(bounds)?;
-    let episode_index = i64_array(episode_index, "episode_index", &[1])?;
-    let a = param::f64_vec(fz, "fz")?;
-    let b = param::f64_vec(fz_hat, "fz_hat")?;
-    let c = param::f64_vec(fstar_hat, "fstar_hat")?;
-    let ve = episode_index.as_array();
-    let e = contiguous(&ve);
+    let a = f64_vec(fz, "fz")?;
+    let b = f64_vec(fz_hat, "fz_hat")?;
+    let c = f64_vec(fstar_hat, "fstar_hat")?;
     let n = a.len();
-    let episodes = Episodes::for_frames(&e, n)?;
-    let starts = closing_start_offsets(closing_start, &episodes, n)?;
+    let (episodes, starts) = episodes_and_starts(episode_index, closing_start, n)?;
     let f = match fstar_reference.cast::<PyDict>() {
         Ok(map) => per_episode(map, &episodes, "fstar_reference", f64::NAN)?,
-        Err(_) => param::f64_vec(fstar_reference, "fstar_reference")?,
+        Err(_) => f64_vec(fstar_reference, "fstar_reference")?,
     };
-    let times = match timestamp.filter(|t| !t.is_none()) {
-        Some(t) => Some(param::f64_vec(t, "timestamp")?),
-        None => None,
-    };
-    let rate = match sample_rate.filter(|r| !r.is_none()) {
-        Some(r) => Some(param::real(r, "sample_rate")?),
-        None => None,
-    };
+    let times = optional(timestamp, |t| f64_vec(t, "timestamp"))?;
+    let rate = optional(sample_rate, |r| real(r, "sample_rate"))?;
     let timing = match (&times, rate) {
         (Some(_), Some(_)) => {
             return Err(

@@ -8,10 +8,10 @@
 //! through `as_array()` (which honours strides) or copy them into standard
 //! layout with [`contiguous`], never by reinterpreting memory.
 //!
-//! The scalar helpers ([`count`], [`positive_int`], [`finite_float`],
-//! [`non_negative_float`], [`float_pair`]) turn a keyword argument into a
-//! value or an `InvalidInputError` naming it with expected versus found, never
-//! a bare `TypeError`/`OverflowError`.
+//! The scalar helpers ([`count`], [`positive_int`], [`real`], [`finite_float`],
+//! [`non_negative_float`], [`float_pair`], and [`optional`] for any of them)
+//! turn a keyword argument into a value or an `InvalidInputError` naming it
+//! with expected versus found, never a bare `TypeError`/`OverflowError`.
 
 use std::borrow::Cow;
 
@@ -46,20 +46,23 @@ fn asarray<'py>(obj: &Bound<'py, PyAny>, dtype: Option<&str>) -> PyResult<Bound<
     }
 }
 
+/// The name of a value's type ("int", "str", ...), for "found ..." in messages.
+pub(crate) fn type_name(obj: &Bound<'_, PyAny>) -> String {
+    obj.get_type()
+        .name()
+        .map(|n| n.to_string())
+        .unwrap_or_else(|_| "an unknown object".into())
+}
+
 /// What a value is, for "found ..." in messages: its dtype, else its repr
 /// (shortened), else its type name.
 fn describe(obj: &Bound<'_, PyAny>) -> String {
     if let Ok(dtype) = obj.getattr("dtype") {
         return format!("dtype {dtype}");
     }
-    let type_name = obj
-        .get_type()
-        .name()
-        .map(|n| n.to_string())
-        .unwrap_or_else(|_| "an unknown object".into());
     match obj.repr() {
         Ok(r) if r.to_string().chars().count() <= 60 => r.to_string(),
-        _ => type_name,
+        _ => type_name(obj),
     }
 }
 
@@ -101,6 +104,12 @@ impl Element for i64 {
     const DTYPE: &'static str = "int64";
     const KINDS: &'static str = "biu";
     const WHAT: &'static str = "an integer";
+}
+
+impl Element for f64 {
+    const DTYPE: &'static str = "float64";
+    const KINDS: &'static str = "biuf";
+    const WHAT: &'static str = "a numeric";
 }
 
 /// Boolean and integer input (non-zero is true); floats and strings are not.
@@ -180,6 +189,15 @@ pub(crate) fn bool_array<'py>(
     array(obj, name, ndim)
 }
 
+/// A 1-d float64 array-like, copied into a `Vec` (see [`array`]).
+pub(crate) fn f64_vec(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
+    Ok(array::<f64>(obj, name, &[1])?
+        .as_array()
+        .iter()
+        .copied()
+        .collect())
+}
+
 /// A view in standard (C) layout: borrowed when the array already is, copied
 /// element by element (honouring strides) when it is not.
 pub(crate) fn contiguous<'a, T: Clone>(view: &'a ArrayViewD<'a, T>) -> Cow<'a, [T]> {
@@ -190,8 +208,15 @@ pub(crate) fn contiguous<'a, T: Clone>(view: &'a ArrayViewD<'a, T>) -> Cow<'a, [
 }
 
 /// An integer (Python `int` or numpy integer; not `bool` or `float`) in
-/// `[min, max]`; `what` is "a non-negative integer" or "a positive integer".
-fn int_in(obj: &Bound<'_, PyAny>, name: &str, what: &str, min: u64, max: u64) -> PyResult<u64> {
+/// `[min, max]`; `what` words the expectation below `min` (or for a value of
+/// another type), `above` the one above `max`.
+fn int_in(
+    obj: &Bound<'_, PyAny>,
+    name: &str,
+    (min, max): (u64, u64),
+    what: &str,
+    above: &str,
+) -> PyResult<u64> {
     let integral = !obj.is_instance_of::<PyBool>()
         && !obj.is_instance_of::<PyFloat>()
         && (obj.is_instance_of::<PyInt>() || obj.hasattr("__index__").unwrap_or(false));
@@ -205,7 +230,7 @@ fn int_in(obj: &Bound<'_, PyAny>, name: &str, what: &str, min: u64, max: u64) ->
     match value.extract::<u64>() {
         Ok(v) if (min..=max).contains(&v) => Ok(v),
         _ if value.gt(max).unwrap_or(false) => {
-            Err(Error::invalid(name, format!("{what} <= {max}"), value.to_string()).into())
+            Err(Error::invalid(name, above, value.to_string()).into())
         }
         _ => Err(Error::invalid(name, what, value.to_string()).into()),
     }
@@ -213,14 +238,37 @@ fn int_in(obj: &Bound<'_, PyAny>, name: &str, what: &str, min: u64, max: u64) ->
 
 /// A count: an integer in `[0, max]` (`bool` is not a count).
 pub(crate) fn count(obj: &Bound<'_, PyAny>, name: &str, max: usize) -> PyResult<usize> {
-    Ok(int_in(obj, name, "a non-negative integer", 0, max as u64)? as usize)
+    let what = "a non-negative integer";
+    Ok(int_in(
+        obj,
+        name,
+        (0, max as u64),
+        what,
+        &format!("{what} <= {max}"),
+    )? as usize)
 }
 
-/// A positive integer in `[1, max]`.
-// Shared helper for the controller bindings (`fstar_window`); allowed until they use it.
-#[allow(dead_code)]
+/// A positive integer in `[1, max]` (a size, a window, a thread count); the
+/// message states the range.
 pub(crate) fn positive_int(obj: &Bound<'_, PyAny>, name: &str, max: usize) -> PyResult<usize> {
-    Ok(int_in(obj, name, "a positive integer", 1, max as u64)? as usize)
+    let what = format!("an integer in [1, {max}]");
+    Ok(int_in(obj, name, (1, max as u64), &what, &what)? as usize)
+}
+
+/// The largest `num_threads` a model accepts (as the core checks).
+const MAX_THREADS: usize = 1024;
+
+/// A `num_threads` keyword: `None` (all cores) or an integer in `[1, 1024]`.
+pub(crate) fn thread_count(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Option<usize>> {
+    optional(obj, |n| positive_int(n, "num_threads", MAX_THREADS))
+}
+
+/// `convert(obj)`, or `None` when `obj` is absent or Python `None`.
+pub(crate) fn optional<'py, T, E>(
+    obj: Option<&Bound<'py, PyAny>>,
+    convert: impl FnOnce(&Bound<'py, PyAny>) -> std::result::Result<T, E>,
+) -> std::result::Result<Option<T>, E> {
+    obj.filter(|o| !o.is_none()).map(convert).transpose()
 }
 
 /// A real number (`int`, `float` or a numpy scalar; not `bool` or `str`) that
@@ -242,6 +290,11 @@ fn number(
     }
 }
 
+/// A real number, finite or not (the core checks its range).
+pub(crate) fn real(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
+    number(obj, name, "a real number", |_| true)
+}
+
 /// A finite real number.
 pub(crate) fn finite_float(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
     number(obj, name, "a finite number", f64::is_finite)
@@ -255,8 +308,6 @@ pub(crate) fn non_negative_float(obj: &Bound<'_, PyAny>, name: &str) -> PyResult
 }
 
 /// Two finite numbers given as any sequence (tuple, list, array) of length 2.
-// Shared helper for the controller bindings (`fstar_bounds`); allowed until they use it.
-#[allow(dead_code)]
 pub(crate) fn float_pair(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<(f64, f64)> {
     let expected = "a sequence of 2 finite numbers";
     let bad = || Error::invalid(name, expected, describe(obj));

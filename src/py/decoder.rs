@@ -8,7 +8,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
 use serde_json::{Map, Value};
 
-use super::convert::{detach, f32_array};
+use super::convert::{detach, f32_array, thread_count, type_name};
 use crate::error::Error;
 use crate::kernels::Precision;
 use crate::model::config::{Config, ARCHITECTURE_KEYS, METADATA_KEY};
@@ -129,18 +129,15 @@ impl PyContactDecoder {
     ) -> PyResult<Self> {
         let path: PathBuf = path
             .extract()
-            .map_err(|_| Error::invalid("path", "a str or os.PathLike", type_of(path)))?;
-        let num_threads = num_threads
-            .filter(|n| !n.is_none())
-            .map(|n| thread_count(n))
-            .transpose()?;
+            .map_err(|_| Error::invalid("path", "a str or os.PathLike", type_name(path)))?;
+        let num_threads = thread_count(num_threads)?;
         let precision = match precision.filter(|p| !p.is_none()) {
             None => Precision::Fp32,
             Some(p) => {
                 let expected = "\"fp32\" or \"bf16\"";
                 let name: String = p
                     .extract()
-                    .map_err(|_| Error::invalid("precision", expected, type_of(p)))?;
+                    .map_err(|_| Error::invalid("precision", expected, type_name(p)))?;
                 Precision::parse(&name)
                     .ok_or_else(|| Error::invalid("precision", expected, format!("{name:?}")))?
             }
@@ -299,29 +296,6 @@ impl PyContactDecoder {
     }
 }
 
-fn type_of(obj: &Bound<'_, PyAny>) -> String {
-    obj.get_type()
-        .name()
-        .map(|n| n.to_string())
-        .unwrap_or_else(|_| "an unknown object".into())
-}
-
-/// A thread count: an integer (anything with `__index__`, not a bool) in 1..=1024.
-fn thread_count(obj: &Bound<'_, PyAny>) -> PyResult<usize> {
-    let expected = "an integer between 1 and 1024, or None";
-    if obj.is_instance_of::<PyBool>() {
-        return Err(Error::invalid("num_threads", expected, "bool").into());
-    }
-    match obj.extract::<i64>() {
-        Ok(n) if (1..=1024).contains(&n) => Ok(n as usize),
-        Ok(n) => Err(Error::invalid("num_threads", expected, n).into()),
-        Err(_) if obj.is_instance_of::<PyInt>() => {
-            Err(Error::invalid("num_threads", expected, obj.to_string()).into())
-        }
-        Err(_) => Err(Error::invalid("num_threads", expected, type_of(obj)).into()),
-    }
-}
-
 /// A JSON value as Python objects (dict, list, int, float, str, bool, None).
 fn to_py<'py>(py: Python<'py>, value: &Value) -> PyResult<Bound<'py, PyAny>> {
     Ok(match value {
@@ -354,7 +328,7 @@ fn to_py<'py>(py: Python<'py>, value: &Value) -> PyResult<Bound<'py, PyAny>> {
 /// bool, None. Anything else is an error naming `path`.
 fn from_py(obj: &Bound<'_, PyAny>, path: &str) -> PyResult<Value> {
     let unsupported =
-        || -> PyErr { Error::invalid(path, "a JSON-like value", type_of(obj)).into() };
+        || -> PyErr { Error::invalid(path, "a JSON-like value", type_name(obj)).into() };
     if obj.is_none() {
         Ok(Value::Null)
     } else if let Ok(b) = obj.cast::<PyBool>() {
@@ -383,7 +357,7 @@ fn from_py(obj: &Bound<'_, PyAny>, path: &str) -> PyResult<Value> {
         for (k, v) in dict.iter() {
             let key: String = k
                 .extract()
-                .map_err(|_| Error::invalid(path, "str keys", type_of(&k)))?;
+                .map_err(|_| Error::invalid(path, "str keys", type_name(&k)))?;
             let value = from_py(&v, &key)?;
             map.insert(key, value);
         }
@@ -417,7 +391,7 @@ fn validate_decoder_config<'py>(
     complete: bool,
 ) -> PyResult<Bound<'py, PyAny>> {
     if !config.is_instance_of::<PyDict>() {
-        return Err(Error::invalid("config", "a dict", type_of(config)).into());
+        return Err(Error::invalid("config", "a dict", type_name(config)).into());
     }
     let Value::Object(obj) = from_py(config, "config")? else {
         unreachable!("a dict converts to an object")

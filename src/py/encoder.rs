@@ -8,7 +8,7 @@ use numpy::{IntoPyArray, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use super::convert::{contiguous, detach, f32_array, i64_array};
+use super::convert::{contiguous, detach, f32_array, i64_array, thread_count};
 use super::decoder::{PyContactDecoder, PyPrediction};
 use crate::error::Error;
 use crate::vision::{Encoded, Layout, PosInterpolation, Preprocess, VisualEncoder};
@@ -276,7 +276,7 @@ impl PyVisualEncoder {
     fn load(
         py: Python<'_>,
         path: PathBuf,
-        num_threads: Option<i64>,
+        num_threads: Option<&Bound<'_, PyAny>>,
         precision: &str,
         interpolation: &str,
     ) -> PyResult<Self> {
@@ -295,12 +295,7 @@ impl PyVisualEncoder {
                 .into())
             }
         };
-        let threads = num_threads
-            .map(|n| {
-                usize::try_from(n)
-                    .map_err(|_| Error::invalid("num_threads", "between 1 and 1024", n))
-            })
-            .transpose()?;
+        let threads = thread_count(num_threads)?;
         let inner = detach(py, || VisualEncoder::load(&path, threads))?.with_interpolation(mode);
         Ok(PyVisualEncoder { inner })
     }
@@ -546,7 +541,7 @@ impl PyZeroTouch {
         py: Python<'_>,
         encoder_path: PathBuf,
         decoder_path: &Bound<'_, PyAny>,
-        num_threads: Option<i64>,
+        num_threads: Option<&Bound<'_, PyAny>>,
         shortest_edge: EdgeArg,
         crop_size: CropArg,
     ) -> PyResult<Self> {

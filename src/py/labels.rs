@@ -5,7 +5,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyMapping, PyTuple};
 
 use super::convert::{
-    bool_array, contiguous, count, detach, f32_array, i64_array, non_negative_float,
+    bool_array, contiguous, count, detach, f32_array, i64_array, non_negative_float, optional,
 };
 use crate::error::Error;
 use crate::labels::{self, FstarParams, Reason, Success};
@@ -79,14 +79,11 @@ fn success_arg(obj: Option<&Bound<'_, PyAny>>) -> PyResult<SuccessArg> {
 }
 
 fn optional_mask(obj: Option<&Bound<'_, PyAny>>, name: &str) -> PyResult<Option<Vec<bool>>> {
-    match obj.filter(|o| !o.is_none()) {
-        None => Ok(None),
-        Some(o) => {
-            let mask = bool_array(o, name, &[1])?;
-            let view = mask.as_array();
-            Ok(Some(contiguous(&view).into_owned()))
-        }
-    }
+    optional(obj, |o| {
+        let mask = bool_array(o, name, &[1])?;
+        let view = mask.as_array();
+        Ok(contiguous(&view).into_owned())
+    })
 }
 
 /// A read-only numpy copy of `values`.

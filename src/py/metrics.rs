@@ -12,16 +12,10 @@ use pyo3::types::{PyBytes, PyDict};
 
 use super::convert::{
     bool_array, contiguous, detach, f32_array, finite_float, i64_array, non_negative_float,
+    optional,
 };
 use crate::error::Error;
 use crate::metrics::{self, Accumulator, Chunk, Config, Names, Report};
-
-fn opt<'py, T>(
-    obj: Option<&Bound<'py, PyAny>>,
-    f: impl FnOnce(&Bound<'py, PyAny>) -> PyResult<T>,
-) -> PyResult<Option<T>> {
-    obj.filter(|o| !o.is_none()).map(f).transpose()
-}
 
 fn view2<'a>(a: &'a PyReadonlyArrayDyn<'_, f32>, name: &str) -> PyResult<ArrayView2<'a, f32>> {
     a.as_array()
@@ -30,7 +24,7 @@ fn view2<'a>(a: &'a PyReadonlyArrayDyn<'_, f32>, name: &str) -> PyResult<ArrayVi
 }
 
 fn scale_of(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Option<[f32; 3]>> {
-    opt(obj, |o| {
+    optional(obj, |o| {
         let a = f32_array(o, "scale", &[1])?;
         let v = a.as_array();
         if v.len() != 3 {
@@ -57,10 +51,8 @@ const ACCUMULATOR_NAMES: Names = Names {
 
 /// The `contact_threshold` keyword (None: the default).
 fn threshold_of(obj: Option<&Bound<'_, PyAny>>) -> PyResult<f32> {
-    match obj.filter(|o| !o.is_none()) {
-        None => Ok(Config::default().contact_threshold),
-        Some(o) => Ok(non_negative_float(o, "contact_threshold")? as f32),
-    }
+    let threshold = optional(obj, |o| non_negative_float(o, "contact_threshold"))?;
+    Ok(threshold.map_or(Config::default().contact_threshold, |t| t as f32))
 }
 
 /// The per-frame inputs of one chunk, converted and checked (owned numpy views).
@@ -115,16 +107,16 @@ impl<'py> Inputs<'py> {
         Ok(Inputs {
             episode_index: i64_array(episode_index, "episode_index", &[1])?,
             wrench: pair(wrench, (names.wrench_pred, names.wrench_target), &[2])?,
-            mask: opt(mask, |o| bool_array(o, "mask", &[1]))?,
+            mask: optional(mask, |o| bool_array(o, "mask", &[1]))?,
             deformation: pair(
                 deformation,
                 (names.deformation_pred, names.deformation_target),
                 &[3, 4],
             )?,
             fstar: pair(fstar, (names.fstar_pred, names.fstar_reference), &[1])?,
-            eligible: opt(eligible, |o| bool_array(o, "eligible", &[1]))?,
-            fz: opt(fz, |o| f32_array(o, "fz", &[1]))?,
-            frame_index: opt(frame_index, |o| i64_array(o, "frame_index", &[1]))?,
+            eligible: optional(eligible, |o| bool_array(o, "eligible", &[1]))?,
+            fz: optional(fz, |o| f32_array(o, "fz", &[1]))?,
+            frame_index: optional(frame_index, |o| i64_array(o, "frame_index", &[1]))?,
         })
     }
 }
