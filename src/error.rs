@@ -69,8 +69,26 @@ pub fn check_len(name: &str, values: usize, expected: usize) -> Result<()> {
     }
 }
 
+/// A floating-point element that [`check_finite`] checks (`f32`, `f64`).
+pub trait Float: Copy + fmt::Display {
+    /// Neither infinite nor NaN.
+    fn is_finite(self) -> bool;
+}
+
+impl Float for f32 {
+    fn is_finite(self) -> bool {
+        f32::is_finite(self)
+    }
+}
+
+impl Float for f64 {
+    fn is_finite(self) -> bool {
+        f64::is_finite(self)
+    }
+}
+
 /// Check that every value is finite; reports the first offending index.
-pub fn check_finite(name: &str, values: &[f32]) -> Result<()> {
+pub fn check_finite<T: Float>(name: &str, values: &[T]) -> Result<()> {
     match values.iter().position(|v| !v.is_finite()) {
         None => Ok(()),
         Some(i) => Err(Error::invalid(

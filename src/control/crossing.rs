@@ -17,7 +17,7 @@ use rayon::prelude::*;
 use super::controller::{check_fstar_bounds, check_fstar_window, latch_target};
 use super::replay::check_closing_start;
 use crate::episodes::Episodes;
-use crate::error::{check_len, Error, Result};
+use crate::error::{check_finite, check_len, Error, Result};
 
 /// How frame offsets convert to seconds for `error_seconds`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -54,17 +54,6 @@ pub struct CrossingEpisode {
     pub force_error: f64,
 }
 
-fn check_all_finite(name: &str, values: &[f64]) -> Result<()> {
-    match values.iter().position(|v| !v.is_finite()) {
-        None => Ok(()),
-        Some(i) => Err(Error::invalid(
-            name,
-            "finite values",
-            format!("{} at index {i}", values[i]),
-        )),
-    }
-}
-
 /// Check the timing against the episodes: timestamps finite and strictly
 /// increasing within each episode; a sample rate finite and > 0.
 fn check_timing(timing: Timing<'_>, episodes: &Episodes, n: usize) -> Result<()> {
@@ -74,7 +63,7 @@ fn check_timing(timing: Timing<'_>, episodes: &Episodes, n: usize) -> Result<()>
         Timing::SampleRate(r) => Err(Error::invalid("sample_rate", "a finite value > 0", r)),
         Timing::Timestamps(t) => {
             check_len("timestamp", t.len(), n)?;
-            check_all_finite("timestamp", t)?;
+            check_finite("timestamp", t)?;
             for e in 0..episodes.len() {
                 for pair in episodes.frames(e).windows(2) {
                     if t[pair[1]] <= t[pair[0]] {
@@ -118,7 +107,7 @@ pub fn crossing_analysis(
     check_len("fz_hat", fz_hat.len(), n)?;
     check_len("fstar_hat", fstar_hat.len(), n)?;
     check_len("fstar_reference", fstar.len(), episodes.len())?;
-    check_all_finite("fz", fz)?;
+    check_finite("fz", fz)?;
     check_fstar_window(fstar_window)?;
     check_fstar_bounds(fstar_bounds)?;
     check_closing_start(episodes, closing_start)?;
