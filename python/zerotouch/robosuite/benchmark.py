@@ -165,34 +165,6 @@ def make_robosuite_trial(cond: RobosuiteCondition, index: int, seed: int) -> Rob
     return RobosuiteTrial(cond.name, index, seed, replace(cond.cube, mass=float(m), friction=float(mu)), (xy[0], xy[1]))
 
 
-class _CommandStepping(ZeroTouchClosure):
-    """The ZeroTouch rule stepping from the previous command (position-servo grippers).
-
-    TODO(boundary-control): replace with ``TerminationController(closing="command")``
-    once that mode is on main; until then the previous command is passed as the
-    controller's position, which makes its step ``previous command + step``.
-    """
-
-    _prev: float = math.nan
-
-    def begin(self, trial: Any, *, open_closure: float) -> None:
-        super().begin(trial, open_closure=open_closure)
-        self._prev = open_closure
-
-    def command(self, obs: dict[str, Any]) -> float:
-        fz_hat, fstar_hat = self.estimator(obs)
-        self._last = (float(fz_hat), float(fstar_hat))
-        state = self._ctrl.state
-        position = self._prev if state == "closing" else float(obs["gripper"])
-        cmd = float(self._ctrl.step(self._last[0], self._last[1], position))
-        if self._ctrl.state == "approach" or not math.isfinite(cmd):
-            cmd = self._open if self._ctrl.state == "approach" else self._prev
-        if self._ctrl.state in ("holding", "fault") and state == "closing":
-            cmd = self._prev  # hold the last command (the servo's force stays where it stopped)
-        self._prev = cmd
-        return cmd
-
-
 class _Binary(BinaryClosure):
     """Binary closure; stalled once the closure moved less than ``tol`` in ``still_ticks``."""
 
@@ -236,7 +208,7 @@ def make_robosuite_method(name: str, *, fixed_force: float, estimator: Estimator
         est = estimator
     else:
         raise ValueError(f"methods: expected names from {list(METHOD_NAMES)}, found {name!r}")
-    return _CommandStepping(est, name=name, step=step, timeout_steps=250)
+    return ZeroTouchClosure(est, name=name, step=step, timeout_steps=250, closing="command")
 
 
 def _toward(target: np.ndarray, pos: np.ndarray, gain: float = 12.0) -> np.ndarray:

@@ -171,6 +171,9 @@ class ZeroTouchClosure:
         fstar_window: predictions the controller's median uses.
         confirm_frames: consecutive ``F̂z <= F̂*`` frames needed to stop.
         timeout_steps: closing ticks before the controller gives up.
+        closing: the controller's ``closing`` mode: ``"measured"`` steps from
+            the measured position, ``"command"`` from the previous command
+            (position-servo grippers; holds the last command on a stop).
     """
 
     estimator: Estimator
@@ -179,6 +182,7 @@ class ZeroTouchClosure:
     fstar_window: int = 5
     confirm_frames: int = 1
     timeout_steps: int | None = 250
+    closing: str = "measured"
     _ctrl: Any = field(default=None, init=False, repr=False)
     _open: float = field(default=0.0, init=False, repr=False)
     _last: tuple[float, float] = field(default=(math.nan, math.nan), init=False, repr=False)
@@ -192,6 +196,7 @@ class ZeroTouchClosure:
             fstar_window=self.fstar_window,
             confirm_frames=self.confirm_frames,
             timeout_steps=self.timeout_steps,
+            closing=self.closing,
         )
         self._open = open_closure
         self._last = (math.nan, math.nan)
