@@ -300,7 +300,7 @@ def test_safety_properties_in_both_modes(mode: str, closed_up: bool, step: float
             # The timeout fires on the timeout-th closing tick at the latest.
             assert timeout is None or closing_ticks <= timeout
         if math.isnan(cmd):
-            assert previous is None or (mode == "measured" and before == "closing")
+            assert previous is None  # only before any finite position was seen
             continue
         assert 0.0 <= cmd <= 1.0  # never beyond open/closed
         if before == "holding" and ctl.state == "holding":

@@ -115,7 +115,7 @@ class ReferenceController:
             return here
         out = self._clamp(g + self.sign * self.inc)
         if abs(here - g) > self.inc:  # outside the range by more than a step: stay
-            return self.last if self.last is not None else NAN
+            return self.last if self.last is not None else here
         return out
 
     def step(self, fz: float, fs: float, g: float) -> float:

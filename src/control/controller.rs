@@ -24,9 +24,10 @@
 //! At most one step per tick. While closing, a command that moves the gripper is
 //! at most one `step` from the measured position. A measured position outside
 //! `[open, closed]` by more than one step (a glitch or a calibration offset) admits
-//! no such command inside the interval: the tick repeats the previous command
-//! (no new motion; NaN if no command was ever issued), and still counts toward
-//! `timeout_steps`.
+//! no such command inside the interval: the tick repeats the previous command (no
+//! new motion) or, if no command was ever issued, returns the measured position
+//! clamped to the interval (the nearest valid position, never NaN), and still
+//! counts toward `timeout_steps`.
 
 use std::collections::VecDeque;
 use std::fmt;
@@ -661,8 +662,9 @@ impl TerminationController {
         } else {
             // The measured position is outside [open, closed] by more than a step:
             // no command in the interval is one step from it, so do not move:
-            // repeat the previous command (NaN if there is none, see the module docs).
-            self.last_command.unwrap_or(f64::NAN)
+            // repeat the previous command, else the clamped measured position (see
+            // the module docs).
+            self.last_command.unwrap_or(measured)
         }
     }
 }
@@ -929,6 +931,19 @@ mod tests {
     }
 
     #[test]
+    fn far_outside_reading_with_no_previous_command_is_the_clamped_position() {
+        // No finite position seen before closing: no previous command. A reading
+        // of -0.5 (open 0, closed 1, step 0.25) commands 0.0, never NaN; the next
+        // tick steps at most one step from it.
+        let mut c = TerminationController::new(cfg(0.25, 1.0, 0.0)).unwrap();
+        assert!(c.step(0.0, -2.0, f64::NAN).is_nan());
+        c.start_closing();
+        assert_eq!(c.step(0.0, 0.0, -0.5), 0.0);
+        assert_eq!(c.step(0.0, 0.0, 0.0), 0.25);
+        assert_eq!(c.state(), State::Closing);
+    }
+
+    #[test]
     fn command_mode_integrates_the_command_on_a_stalled_gripper() {
         // The measured position stalls at 0.3 (contact); F̂z follows the command.
         let mut c = TerminationController::new(ControllerConfig {
@@ -1039,10 +1054,12 @@ mod tests {
                             || Some(cmd) == previous
                     );
                     // While closing, a command that moves is at most one step from
-                    // where the gripper is.
+                    // where the gripper is (with no previous command, a reading far
+                    // outside the range commands the nearest valid position).
                     if before == State::Closing
                         && c.state() == State::Closing
                         && Some(cmd) != previous
+                        && !(previous.is_none() && cmd == g.clamp(0.0, 1.0))
                         && fz.is_finite()
                     {
                         prop_assert!((cmd - g).abs() <= step * (1.0 + 1e-12), "{} vs {}", cmd, g);
