@@ -215,10 +215,10 @@ def test_invalid_state_bytes_are_rejected() -> None:
         load(patched(raw, FRAMES, struct.pack("<Q", 2**64 - 1)))
     # Two valid but huge counts: the merge is refused, not wrapped.
     big = load(patched(raw, FRAMES, struct.pack("<Q", 2**62 + 1)))
-    assert big.compute()["wrench"]["frames"].tolist() == [2**62 + 1]
+    assert big.compute().wrench.frames.tolist() == [2**62 + 1]
     with pytest.raises(Err, match="frames"):
         big.merge(load(patched(raw, FRAMES, struct.pack("<Q", 2**62 + 1))))
-    assert big.compute()["wrench"]["frames"].tolist() == [2**62 + 1]
+    assert big.compute().wrench.frames.tolist() == [2**62 + 1]
 
 
 def test_conversion_errors_name_the_argument() -> None:

@@ -28,18 +28,13 @@ bootstrap) and :func:`wilson_interval` (success counts) give uncertainty.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass, field
 from statistics import NormalDist
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from zerotouch import _core
 from zerotouch.errors import InvalidInputError
-
-if TYPE_CHECKING:
-    import pandas as pd  # type: ignore[import-untyped]
 
 __all__ = [
     "WRENCH_COMPONENTS",
@@ -57,99 +52,38 @@ __all__ = [
     "wilson_interval",
 ]
 
-WRENCH_COMPONENTS: tuple[str, ...] = ("Fx", "Fy", "Fz", "Mx", "My", "Mz")
+WRENCH_COMPONENTS: tuple[str, ...] = _core.WRENCH_COMPONENTS
 """Wrench component names in SPEC order (N for forces, N m for moments)."""
 
+EpisodeTable = _core.EpisodeTable
+"""Per-episode errors of one metric, episodes in ascending id order (a frozen
+class of the core; the arrays are read-only).
 
-@dataclass(frozen=True)
-class EpisodeTable:
-    """Per-episode errors of one metric, episodes in ascending id order.
+Attributes:
+    metric: ``"wrench"``, ``"deformation"`` or ``"fstar"``.
+    episode: (E,) int64 episode ids.
+    values: column name -> (E,) float64 per-episode values. Wrench: ``Fx`` ...
+        ``Mz`` (MAE); deformation: ``mae``; F*: ``prediction`` (median over
+        eligible frames, NaN if none), ``reference`` (NaN if none),
+        ``abs_error`` and ``signed_error`` (NaN unless the episode has both).
+    frames: (E,) int64 frames used per episode (F*: eligible frames).
+    dropped: int64 ids of episodes that did not enter the aggregate: wrench /
+        deformation: left with no frame after masking (not in ``episode``);
+        F*: have a reference but no eligible frame (still rows of the table).
+    n_dropped: number of dropped episodes.
 
-    Attributes:
-        metric: ``"wrench"``, ``"deformation"`` or ``"fstar"``.
-        episode: (E,) int64 episode ids.
-        values: column name -> (E,) float64 per-episode values. Wrench: ``Fx`` ...
-            ``Mz`` (MAE); deformation: ``mae``; F*: ``prediction`` (median over
-            eligible frames, NaN if none), ``reference`` (NaN if none),
-            ``abs_error`` and ``signed_error`` (NaN unless the episode has both).
-        frames: (E,) int64 frames used per episode (F*: eligible frames).
-        dropped: int64 ids of episodes that did not enter the aggregate: wrench /
-            deformation: left with no frame after masking (not in ``episode``);
-            F*: have a reference but no eligible frame (still rows of the table).
-    """
-
-    metric: str
-    episode: np.ndarray
-    values: dict[str, np.ndarray]
-    frames: np.ndarray
-    dropped: np.ndarray
-
-    def __len__(self) -> int:
-        return int(self.episode.shape[0])
-
-    @property
-    def n_dropped(self) -> int:
-        """Number of dropped episodes (see ``dropped``)."""
-        return int(self.dropped.shape[0])
-
-    def to_pandas(self) -> pd.DataFrame:
-        """The table as a DataFrame indexed by ``episode`` (needs pandas).
-
-        Returns:
-            One row per episode, the value columns plus ``frames``;
-            ``df.attrs["dropped"]`` lists the dropped episode ids.
-        """
-        import pandas as pd
-
-        df = pd.DataFrame(dict(self.values), index=pd.Index(self.episode, name="episode"))
-        df["frames"] = self.frames
-        df.attrs["dropped"] = self.dropped.tolist()
-        return df
-
-
-def _wrench_table(d: Mapping[str, Any]) -> EpisodeTable:
-    mae = d["mae"]
-    return EpisodeTable(
-        "wrench",
-        d["episode"],
-        {name: mae[:, i] for i, name in enumerate(WRENCH_COMPONENTS)},
-        d["frames"],
-        d["dropped"],
-    )
-
-
-def _deformation_table(d: Mapping[str, Any]) -> EpisodeTable:
-    return EpisodeTable("deformation", d["episode"], {"mae": d["mae"]}, d["frames"], d["dropped"])
-
-
-def _fstar_table(d: Mapping[str, Any]) -> EpisodeTable:
-    signed = d["signed_error"]
-    has_ref = np.isfinite(d["reference"])
-    dropped = d["episode"][has_ref & (d["frames"] == 0)]
-    return EpisodeTable(
-        "fstar",
-        d["episode"],
-        {
-            "prediction": d["prediction"],
-            "reference": d["reference"],
-            "abs_error": np.abs(signed),
-            "signed_error": signed,
-        },
-        d["frames"],
-        dropped,
-    )
-
-
-def _fstar_summary(d: Mapping[str, Any]) -> dict[str, float | int]:
-    return {"mae": float(d["mae"]), "signed": float(d["signed"]), "episodes": int(d["episodes"])}
+Methods: ``len(table)``, ``to_pandas()`` (a DataFrame indexed by ``episode``,
+the value columns plus ``frames``, ``df.attrs["dropped"]`` the dropped ids;
+needs pandas); it pickles.
+"""
 
 
 def _fstar_core(
     pred_fstar: Any, reference: Any, episode_index: Any, eligible: Any, fz: Any, threshold: float
-) -> Mapping[str, Any]:
-    return _core.fstar_table(  # type: ignore[no-any-return]
+) -> MetricsResult:
+    return _core.fstar_table(
         pred_fstar, reference, episode_index, eligible=eligible, fz=fz, contact_threshold=threshold
-    )["fstar"]
+    )
 
 
 def wrench_per_episode(
@@ -171,7 +105,9 @@ def wrench_per_episode(
     Raises:
         InvalidInputError: wrong shapes/lengths/dtypes, empty or non-finite input.
     """
-    return _wrench_table(_core.wrench_table(pred, target, episode_index, mask=mask)["wrench"])
+    table = _core.wrench_table(pred, target, episode_index, mask=mask).wrench
+    assert table is not None
+    return table
 
 
 def wrench_mae(pred: Any, target: Any, episode_index: Any, *, mask: Any = None) -> dict[str, float]:
@@ -188,8 +124,9 @@ def wrench_mae(pred: Any, target: Any, episode_index: Any, *, mask: Any = None) 
         ``{"Fx": .., "Fy": .., "Fz": .., "Mx": .., "My": .., "Mz": ..}`` (floats;
         NaN when the mask leaves no episode).
     """
-    d = _core.wrench_table(pred, target, episode_index, mask=mask)["wrench"]
-    return {name: float(v) for name, v in zip(WRENCH_COMPONENTS, d["aggregate"], strict=True)}
+    out = _core.wrench_table(pred, target, episode_index, mask=mask).wrench_mae
+    assert out is not None
+    return out
 
 
 def deformation_per_episode(
@@ -208,8 +145,9 @@ def deformation_per_episode(
     Returns:
         An :class:`EpisodeTable` with column ``mae``.
     """
-    d = _core.deformation_table(pred, target, episode_index, scale=scale, mask=mask)
-    return _deformation_table(d["deformation"])
+    table = _core.deformation_table(pred, target, episode_index, scale=scale, mask=mask).deformation
+    assert table is not None
+    return table
 
 
 def deformation_mae(
@@ -227,8 +165,9 @@ def deformation_mae(
     Returns:
         The MAE as a float (NaN when the mask leaves no episode).
     """
-    d = _core.deformation_table(pred, target, episode_index, scale=scale, mask=mask)
-    return float(d["deformation"]["aggregate"])
+    out = _core.deformation_table(pred, target, episode_index, scale=scale, mask=mask).deformation_mae
+    assert out is not None
+    return out
 
 
 def fstar_per_episode(
@@ -258,8 +197,9 @@ def fstar_per_episode(
         An :class:`EpisodeTable` with one row per episode and columns
         ``prediction``, ``reference``, ``abs_error``, ``signed_error``.
     """
-    d = _fstar_core(pred_fstar, reference, episode_index, eligible, fz, contact_threshold)
-    return _fstar_table(d)
+    table = _fstar_core(pred_fstar, reference, episode_index, eligible, fz, contact_threshold).fstar
+    assert table is not None
+    return table
 
 
 def fstar_errors(
@@ -297,8 +237,9 @@ def fstar_errors(
         ``n`` episodes with a reference and at least one eligible frame (NaN
         errors when ``n == 0``).
     """
-    d = _fstar_core(pred_fstar, reference, episode_index, eligible, fz, contact_threshold)
-    return _fstar_summary(d)
+    out = _fstar_core(pred_fstar, reference, episode_index, eligible, fz, contact_threshold).fstar_errors
+    assert out is not None
+    return out
 
 
 def reduction_percent(baseline: float, value: float) -> float:
@@ -404,110 +345,31 @@ def wilson_interval(k: int, n: int, *, confidence: float = 0.95) -> tuple[float,
     return (max(0.0, center - half), min(1.0, center + half))
 
 
-AGGREGATES: tuple[str, ...] = (*WRENCH_COMPONENTS, "deformation", "fstar_mae", "fstar_signed")
+AGGREGATES: tuple[str, ...] = _core.AGGREGATES
 """Names of the aggregates of a :class:`MetricsResult` (``aggregates()`` keys)."""
 
+MetricsResult = _core.MetricsResult
+"""Per-episode tables and aggregates of one set of episodes, e.g. a split (a
+frozen class of the core).
 
-@dataclass(frozen=True)
-class MetricsResult:
-    """Per-episode tables and aggregates of one set of episodes (e.g. a split).
+Attributes:
+    episodes: (E,) int64 ids of every episode seen (read-only).
+    wrench: per-episode wrench :class:`EpisodeTable`, or None if no wrench was given.
+    deformation: per-episode deformation table, or None.
+    fstar: per-episode F* table, or None.
+    wrench_mae: ``{"Fx": .., ..., "Mz": ..}``, or None.
+    deformation_mae: float, or None.
+    fstar_errors: ``{"mae": .., "signed": .., "episodes": n}``, or None.
+    n_episodes: number of episodes seen.
 
-    Attributes:
-        episodes: (E,) int64 ids of every episode seen.
-        wrench: per-episode wrench table, or None if no wrench was given.
-        deformation: per-episode deformation table, or None.
-        fstar: per-episode F* table, or None.
-        wrench_mae: ``{"Fx": .., ..., "Mz": ..}``, or None.
-        deformation_mae: float, or None.
-        fstar_errors: ``{"mae": .., "signed": .., "episodes": n}``, or None.
-    """
-
-    episodes: np.ndarray
-    wrench: EpisodeTable | None = None
-    deformation: EpisodeTable | None = None
-    fstar: EpisodeTable | None = None
-    wrench_mae: dict[str, float] | None = None
-    deformation_mae: float | None = None
-    fstar_errors: dict[str, float | int] | None = field(default=None)
-
-    @property
-    def n_episodes(self) -> int:
-        """Number of episodes seen."""
-        return int(self.episodes.shape[0])
-
-    def aggregates(self) -> dict[str, float]:
-        """Every available aggregate by name (see :data:`AGGREGATES`).
-
-        Returns:
-            ``Fx`` ... ``Mz``, ``deformation``, ``fstar_mae``, ``fstar_signed``
-            (only those whose inputs were given).
-        """
-        out: dict[str, float] = {}
-        if self.wrench_mae is not None:
-            out.update(self.wrench_mae)
-        if self.deformation_mae is not None:
-            out["deformation"] = self.deformation_mae
-        if self.fstar_errors is not None:
-            out["fstar_mae"] = float(self.fstar_errors["mae"])
-            out["fstar_signed"] = float(self.fstar_errors["signed"])
-        return out
-
-    def per_episode(self, name: str) -> np.ndarray:
-        """The per-episode values behind aggregate ``name`` (NaN = not counted).
-
-        Args:
-            name: one of :data:`AGGREGATES`.
-
-        Returns:
-            (E,) float64 values whose NaN-dropping mean is the aggregate.
-
-        Raises:
-            KeyError: unknown name or metric not computed.
-        """
-        if name in WRENCH_COMPONENTS and self.wrench is not None:
-            return self.wrench.values[name]
-        if name == "deformation" and self.deformation is not None:
-            return self.deformation.values["mae"]
-        if name == "fstar_mae" and self.fstar is not None:
-            return self.fstar.values["abs_error"]
-        if name == "fstar_signed" and self.fstar is not None:
-            return self.fstar.values["signed_error"]
-        raise KeyError(f"no per-episode values for {name!r} (available: {list(self.aggregates())})")
-
-    def intervals(
-        self, *, n_resamples: int = 2000, confidence: float = 0.95, seed: int = 0
-    ) -> dict[str, tuple[float, float]]:
-        """Episode-level bootstrap interval (:func:`bootstrap_ci`) of every aggregate.
-
-        Args:
-            n_resamples: bootstrap resamples.
-            confidence: interval coverage.
-            seed: resampling seed (the same for every aggregate).
-
-        Returns:
-            aggregate name -> ``(low, high)``.
-        """
-        return {
-            name: bootstrap_ci(
-                self.per_episode(name), n_resamples=n_resamples, confidence=confidence, seed=seed
-            )
-            for name in self.aggregates()
-        }
-
-
-def _result(d: Mapping[str, Any]) -> MetricsResult:
-    w, df, fs = d["wrench"], d["deformation"], d["fstar"]
-    return MetricsResult(
-        episodes=d["episodes"],
-        wrench=None if w is None else _wrench_table(w),
-        deformation=None if df is None else _deformation_table(df),
-        fstar=None if fs is None else _fstar_table(fs),
-        wrench_mae=None
-        if w is None
-        else {n: float(v) for n, v in zip(WRENCH_COMPONENTS, w["aggregate"], strict=True)},
-        deformation_mae=None if df is None else float(df["aggregate"]),
-        fstar_errors=None if fs is None else _fstar_summary(fs),
-    )
+Methods:
+    ``aggregates()``: every available aggregate by name (see :data:`AGGREGATES`;
+    only those whose inputs were given). ``per_episode(name)``: the (E,) float64
+    per-episode values whose NaN-dropping mean is aggregate ``name`` (KeyError
+    for an unknown name or a metric not computed). ``intervals(*, n_resamples=2000,
+    confidence=0.95, seed=0)``: aggregate name -> :func:`bootstrap_ci` interval
+    of its per-episode values (the same seed for every aggregate). It pickles.
+"""
 
 
 class MetricsAccumulator:
@@ -622,7 +484,7 @@ class MetricsAccumulator:
         Returns:
             A :class:`MetricsResult`.
         """
-        return _result(self._state.compute())
+        return self._state.compute()
 
     def copy(self) -> MetricsAccumulator:
         """An independent copy.

@@ -90,7 +90,10 @@ fn optional_mask(obj: Option<&Bound<'_, PyAny>>, name: &str) -> PyResult<Option<
 }
 
 /// A read-only numpy copy of `values`.
-fn frozen<'py, T: numpy::Element>(py: Python<'py>, values: Vec<T>) -> PyResult<Py<PyArray1<T>>> {
+pub(super) fn frozen<'py, T: numpy::Element>(
+    py: Python<'py>,
+    values: Vec<T>,
+) -> PyResult<Py<PyArray1<T>>> {
     let a = values.into_pyarray(py);
     a.getattr("flags")?.setattr("writeable", false)?;
     Ok(a.unbind())

@@ -5,14 +5,16 @@
 use std::borrow::Cow;
 use std::sync::{Mutex, MutexGuard};
 
-use ndarray::{Array2, ArrayView2, Ix2};
-use numpy::{IntoPyArray, PyReadonlyArrayDyn};
+use ndarray::{ArrayView2, Ix2};
+use numpy::{PyArray1, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use pyo3::exceptions::PyKeyError;
 use pyo3::prelude::*;
-use pyo3::types::{PyBytes, PyDict};
+use pyo3::types::{PyBytes, PyDict, PyList, PyString, PyTuple};
 
 use super::convert::{
     bool_array, contiguous, detach, f32_array, finite_float, i64_array, non_negative_float,
 };
+use super::labels::frozen;
 use crate::error::Error;
 use crate::metrics::{self, Accumulator, Chunk, Config, Names, Report};
 
@@ -193,71 +195,525 @@ fn with_chunk<T: Send>(
     Ok(result?)
 }
 
-fn u64_array(v: &[u64]) -> Vec<i64> {
+/// Wrench component names in SPEC order (`_core.WRENCH_COMPONENTS`).
+const WRENCH_COMPONENTS: [&str; 6] = ["Fx", "Fy", "Fz", "Mx", "My", "Mz"];
+
+/// Aggregate names of a `MetricsResult` (`_core.AGGREGATES`), in the order of
+/// `aggregates()`.
+const AGGREGATES: [&str; 9] = [
+    "Fx",
+    "Fy",
+    "Fz",
+    "Mx",
+    "My",
+    "Mz",
+    "deformation",
+    "fstar_mae",
+    "fstar_signed",
+];
+
+fn frames_i64(v: &[u64]) -> Vec<i64> {
     v.iter().map(|&x| x as i64).collect()
 }
 
-/// Convert a report to the dict `zerotouch.metrics` reads.
-fn report_dict<'py>(py: Python<'py>, r: Report) -> PyResult<Bound<'py, PyDict>> {
-    let d = PyDict::new(py);
-    d.set_item("episodes", r.episodes.into_pyarray(py))?;
-    match r.wrench {
-        None => d.set_item("wrench", py.None())?,
-        Some(t) => {
-            let w = PyDict::new(py);
-            w.set_item("aggregate", t.mean().to_vec())?;
-            let e = t.episodes.len();
-            let mae = Array2::from_shape_vec((e, 6), t.mae.iter().flatten().copied().collect())
-                .map_err(|e| Error::invalid("wrench", "a table", e))?;
-            w.set_item("episode", t.episodes.into_pyarray(py))?;
-            w.set_item("mae", mae.into_pyarray(py))?;
-            w.set_item("frames", u64_array(&t.frames).into_pyarray(py))?;
-            w.set_item("dropped", t.dropped.into_pyarray(py))?;
-            d.set_item("wrench", w)?;
-        }
-    }
-    match r.deformation {
-        None => d.set_item("deformation", py.None())?,
-        Some(t) => {
-            let w = PyDict::new(py);
-            w.set_item("aggregate", t.mean())?;
-            w.set_item("episode", t.episodes.into_pyarray(py))?;
-            w.set_item("mae", t.mae.into_pyarray(py))?;
-            w.set_item("frames", u64_array(&t.frames).into_pyarray(py))?;
-            w.set_item("dropped", t.dropped.into_pyarray(py))?;
-            d.set_item("deformation", w)?;
-        }
-    }
-    match r.fstar {
-        None => d.set_item("fstar", py.None())?,
-        Some(t) => {
-            let w = PyDict::new(py);
-            let e = t.errors();
-            w.set_item("mae", e.mae)?;
-            w.set_item("signed", e.signed)?;
-            w.set_item("episodes", e.episodes)?;
-            w.set_item("signed_error", t.signed_errors().into_pyarray(py))?;
-            w.set_item("episode", t.episodes.into_pyarray(py))?;
-            w.set_item("prediction", t.prediction.into_pyarray(py))?;
-            w.set_item("reference", t.reference.into_pyarray(py))?;
-            w.set_item("frames", u64_array(&t.eligible_frames).into_pyarray(py))?;
-            d.set_item("fstar", w)?;
-        }
-    }
-    Ok(d)
+/// `Name(field=repr, ...)` from the attributes `fields` of `obj` (the repr of
+/// the result classes).
+fn field_repr(obj: &Bound<'_, PyAny>, name: &str, fields: &[&str]) -> PyResult<String> {
+    let parts = fields
+        .iter()
+        .map(|f| Ok(format!("{f}={}", obj.getattr(*f)?.repr()?)))
+        .collect::<PyResult<Vec<_>>>()?;
+    Ok(format!("{name}({})", parts.join(", ")))
 }
 
-fn one_shot<'py>(
-    py: Python<'py>,
-    config: Config,
-    inputs: Inputs<'py>,
-) -> PyResult<Bound<'py, PyDict>> {
+/// Per-episode errors of one metric, episodes in ascending id order; the arrays
+/// are read-only.
+///
+/// Attributes: `metric` ("wrench", "deformation" or "fstar"); `episode` (E,)
+/// int64 ids; `values` column name -> (E,) float64 per-episode values (wrench:
+/// `Fx` ... `Mz` MAE; deformation: `mae`; F*: `prediction` (median over
+/// eligible frames, NaN if none), `reference` (NaN if none), `abs_error` and
+/// `signed_error` (NaN unless the episode has both)); `frames` (E,) int64
+/// frames used per episode (F*: eligible frames); `dropped` int64 ids of the
+/// episodes that did not enter the aggregate (wrench / deformation: left with
+/// no frame after masking, not rows of the table; F*: a reference but no
+/// eligible frame, still rows).
+#[pyclass(module = "zerotouch._core", frozen)]
+struct EpisodeTable {
+    #[pyo3(get)]
+    metric: String,
+    #[pyo3(get)]
+    episode: Py<PyArray1<i64>>,
+    /// The value columns, in table order.
+    columns: Vec<(String, Py<PyArray1<f64>>)>,
+    #[pyo3(get)]
+    frames: Py<PyArray1<i64>>,
+    #[pyo3(get)]
+    dropped: Py<PyArray1<i64>>,
+}
+
+/// The fields of `EpisodeTable`, in the order of its repr.
+const TABLE_FIELDS: [&str; 5] = ["metric", "episode", "values", "frames", "dropped"];
+
+/// The pickled state of an `EpisodeTable`.
+type TableState = (
+    String,
+    Vec<i64>,
+    Vec<(String, Vec<f64>)>,
+    Vec<i64>,
+    Vec<i64>,
+);
+
+impl EpisodeTable {
+    fn build(
+        py: Python<'_>,
+        metric: &str,
+        episode: Vec<i64>,
+        columns: Vec<(String, Vec<f64>)>,
+        frames: Vec<i64>,
+        dropped: Vec<i64>,
+    ) -> PyResult<Self> {
+        let n = episode.len();
+        if frames.len() != n || columns.iter().any(|(_, c)| c.len() != n) {
+            return Err(Error::invalid(
+                "state",
+                format!("{n} entries per column"),
+                "other lengths",
+            )
+            .into());
+        }
+        Ok(EpisodeTable {
+            metric: metric.to_owned(),
+            episode: frozen(py, episode)?,
+            columns: columns
+                .into_iter()
+                .map(|(k, v)| Ok((k, frozen(py, v)?)))
+                .collect::<PyResult<_>>()?,
+            frames: frozen(py, frames)?,
+            dropped: frozen(py, dropped)?,
+        })
+    }
+
+    fn wrench(py: Python<'_>, t: metrics::WrenchTable) -> PyResult<Self> {
+        let columns = WRENCH_COMPONENTS
+            .iter()
+            .enumerate()
+            .map(|(c, name)| (name.to_string(), t.mae.iter().map(|m| m[c]).collect()))
+            .collect();
+        Self::build(
+            py,
+            "wrench",
+            t.episodes,
+            columns,
+            frames_i64(&t.frames),
+            t.dropped,
+        )
+    }
+
+    fn deformation(py: Python<'_>, t: metrics::DeformationTable) -> PyResult<Self> {
+        let columns = vec![("mae".to_owned(), t.mae)];
+        Self::build(
+            py,
+            "deformation",
+            t.episodes,
+            columns,
+            frames_i64(&t.frames),
+            t.dropped,
+        )
+    }
+
+    fn fstar(py: Python<'_>, t: &metrics::FstarTable) -> PyResult<Self> {
+        let signed = t.signed_errors();
+        // Dropped: a reference but no eligible frame (such episodes stay rows).
+        let dropped = (0..t.episodes.len())
+            .filter(|&i| t.reference[i].is_finite() && t.eligible_frames[i] == 0)
+            .map(|i| t.episodes[i])
+            .collect();
+        let columns = vec![
+            ("prediction".to_owned(), t.prediction.clone()),
+            ("reference".to_owned(), t.reference.clone()),
+            (
+                "abs_error".to_owned(),
+                signed.iter().map(|v| v.abs()).collect(),
+            ),
+            ("signed_error".to_owned(), signed),
+        ];
+        Self::build(
+            py,
+            "fstar",
+            t.episodes.clone(),
+            columns,
+            frames_i64(&t.eligible_frames),
+            dropped,
+        )
+    }
+
+    fn values_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        for (name, column) in &self.columns {
+            d.set_item(name, column.bind(py))?;
+        }
+        Ok(d)
+    }
+}
+
+#[pymethods]
+impl EpisodeTable {
+    /// Column name -> (E,) float64 per-episode values (a new dict of the
+    /// read-only columns).
+    #[getter]
+    fn values<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        self.values_dict(py)
+    }
+
+    /// Number of dropped episodes (see `dropped`).
+    #[getter]
+    fn n_dropped(&self, py: Python<'_>) -> usize {
+        self.dropped.bind(py).len()
+    }
+
+    fn __len__(&self, py: Python<'_>) -> usize {
+        self.episode.bind(py).len()
+    }
+
+    fn __repr__(slf: &Bound<'_, Self>) -> PyResult<String> {
+        field_repr(slf.as_any(), "EpisodeTable", &TABLE_FIELDS)
+    }
+
+    /// The table as a DataFrame indexed by `episode` (needs pandas): the value
+    /// columns plus `frames`; `df.attrs["dropped"]` lists the dropped ids.
+    fn to_pandas<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let pd = py.import("pandas")?;
+        let kwargs = PyDict::new(py);
+        kwargs.set_item("name", "episode")?;
+        let index = pd
+            .getattr("Index")?
+            .call((self.episode.bind(py),), Some(&kwargs))?;
+        let kwargs = PyDict::new(py);
+        kwargs.set_item("index", index)?;
+        let df = pd
+            .getattr("DataFrame")?
+            .call((self.values_dict(py)?,), Some(&kwargs))?;
+        df.set_item("frames", self.frames.bind(py))?;
+        df.getattr("attrs")?
+            .set_item("dropped", self.dropped.bind(py).to_vec()?)?;
+        Ok(df)
+    }
+
+    /// Rebuild a table from the state of `__reduce__` (pickling).
+    #[staticmethod]
+    fn _from_state(py: Python<'_>, state: TableState) -> PyResult<Self> {
+        let (metric, episode, columns, frames, dropped) = state;
+        if !["wrench", "deformation", "fstar"].contains(&metric.as_str()) {
+            return Err(Error::invalid(
+                "metric",
+                "\"wrench\", \"deformation\" or \"fstar\"",
+                metric,
+            )
+            .into());
+        }
+        Self::build(py, &metric, episode, columns, frames, dropped)
+    }
+
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, PyAny>, (TableState,))> {
+        let py = slf.py();
+        let me = slf.get();
+        let columns = me
+            .columns
+            .iter()
+            .map(|(k, v)| Ok((k.clone(), v.bind(py).to_vec()?)))
+            .collect::<PyResult<Vec<_>>>()?;
+        let state = (
+            me.metric.clone(),
+            me.episode.bind(py).to_vec()?,
+            columns,
+            me.frames.bind(py).to_vec()?,
+            me.dropped.bind(py).to_vec()?,
+        );
+        Ok((slf.get_type().getattr("_from_state")?, (state,)))
+    }
+}
+
+/// The aggregate F* errors: mean `|F̂* − F*|`, mean `F̂* − F*`, episodes averaged.
+type FstarSummary = (f64, f64, usize);
+
+/// Per-episode tables and aggregates of one set of episodes (e.g. a split).
+///
+/// Attributes: `episodes` (E,) int64 ids of every episode seen; `wrench`,
+/// `deformation`, `fstar`: `EpisodeTable` or None when that metric's inputs
+/// were not given; `wrench_mae` {"Fx": .., ..., "Mz": ..} or None;
+/// `deformation_mae` float or None; `fstar_errors` {"mae": .., "signed": ..,
+/// "episodes": n} or None.
+#[pyclass(module = "zerotouch._core", frozen)]
+struct MetricsResult {
+    #[pyo3(get)]
+    episodes: Py<PyArray1<i64>>,
+    #[pyo3(get)]
+    wrench: Option<Py<EpisodeTable>>,
+    #[pyo3(get)]
+    deformation: Option<Py<EpisodeTable>>,
+    #[pyo3(get)]
+    fstar: Option<Py<EpisodeTable>>,
+    wrench_aggregate: Option<[f64; 6]>,
+    #[pyo3(get)]
+    deformation_mae: Option<f64>,
+    fstar_summary: Option<FstarSummary>,
+}
+
+/// The fields of `MetricsResult`, in the order of its repr.
+const RESULT_FIELDS: [&str; 7] = [
+    "episodes",
+    "wrench",
+    "deformation",
+    "fstar",
+    "wrench_mae",
+    "deformation_mae",
+    "fstar_errors",
+];
+
+/// The pickled state of a `MetricsResult`.
+type ResultState = (
+    Vec<i64>,
+    [Option<Py<EpisodeTable>>; 3],
+    Option<[f64; 6]>,
+    Option<f64>,
+    Option<FstarSummary>,
+);
+
+impl MetricsResult {
+    fn wrap(py: Python<'_>, r: Report) -> PyResult<Self> {
+        let table = |t: PyResult<EpisodeTable>| t.and_then(|t| Py::new(py, t));
+        let fstar_summary = r.fstar.as_ref().map(|t| {
+            let e = t.errors();
+            (e.mae, e.signed, e.episodes)
+        });
+        Ok(MetricsResult {
+            episodes: frozen(py, r.episodes)?,
+            wrench_aggregate: r.wrench.as_ref().map(|t| t.mean()),
+            deformation_mae: r.deformation.as_ref().map(|t| t.mean()),
+            fstar: r
+                .fstar
+                .as_ref()
+                .map(|t| table(EpisodeTable::fstar(py, t)))
+                .transpose()?,
+            wrench: r
+                .wrench
+                .map(|t| table(EpisodeTable::wrench(py, t)))
+                .transpose()?,
+            deformation: r
+                .deformation
+                .map(|t| table(EpisodeTable::deformation(py, t)))
+                .transpose()?,
+            fstar_summary,
+        })
+    }
+
+    fn table<'py>(
+        py: Python<'py>,
+        t: &Option<Py<EpisodeTable>>,
+    ) -> Option<Bound<'py, EpisodeTable>> {
+        t.as_ref().map(|t| t.bind(py).clone())
+    }
+
+    /// The per-episode column behind aggregate `name`, if it was computed.
+    fn column<'py>(&self, py: Python<'py>, name: &str) -> Option<Bound<'py, PyArray1<f64>>> {
+        let (table, column) = match name {
+            "deformation" => (&self.deformation, "mae"),
+            "fstar_mae" => (&self.fstar, "abs_error"),
+            "fstar_signed" => (&self.fstar, "signed_error"),
+            c if WRENCH_COMPONENTS.contains(&c) => (&self.wrench, c),
+            _ => return None,
+        };
+        let table = Self::table(py, table)?;
+        let table = table.get();
+        table
+            .columns
+            .iter()
+            .find(|(k, _)| k == column)
+            .map(|(_, v)| v.bind(py).clone())
+    }
+
+    fn aggregate_values(&self) -> Vec<(&'static str, f64)> {
+        let mut out = Vec::with_capacity(AGGREGATES.len());
+        if let Some(w) = self.wrench_aggregate {
+            out.extend(WRENCH_COMPONENTS.iter().copied().zip(w));
+        }
+        if let Some(d) = self.deformation_mae {
+            out.push(("deformation", d));
+        }
+        if let Some((mae, signed, _)) = self.fstar_summary {
+            out.push(("fstar_mae", mae));
+            out.push(("fstar_signed", signed));
+        }
+        out
+    }
+}
+
+#[pymethods]
+impl MetricsResult {
+    /// `{"Fx": .., ..., "Mz": ..}`, or None if no wrench was given.
+    #[getter]
+    fn wrench_mae<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        self.wrench_aggregate
+            .map(|w| {
+                let d = PyDict::new(py);
+                for (name, v) in WRENCH_COMPONENTS.iter().zip(w) {
+                    d.set_item(name, v)?;
+                }
+                Ok(d)
+            })
+            .transpose()
+    }
+
+    /// `{"mae": .., "signed": .., "episodes": n}`, or None if no F* was given.
+    #[getter]
+    fn fstar_errors<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        self.fstar_summary
+            .map(|(mae, signed, episodes)| {
+                let d = PyDict::new(py);
+                d.set_item("mae", mae)?;
+                d.set_item("signed", signed)?;
+                d.set_item("episodes", episodes)?;
+                Ok(d)
+            })
+            .transpose()
+    }
+
+    /// Number of episodes seen.
+    #[getter]
+    fn n_episodes(&self, py: Python<'_>) -> usize {
+        self.episodes.bind(py).len()
+    }
+
+    /// Every available aggregate by name (`Fx` ... `Mz`, `deformation`,
+    /// `fstar_mae`, `fstar_signed`; only those whose inputs were given).
+    fn aggregates<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        for (name, v) in self.aggregate_values() {
+            d.set_item(name, v)?;
+        }
+        Ok(d)
+    }
+
+    /// The per-episode values behind aggregate `name` (NaN = not counted);
+    /// KeyError for an unknown name or a metric not computed.
+    fn per_episode<'py>(&self, py: Python<'py>, name: &str) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        self.column(py, name).ok_or_else(|| {
+            let available: Vec<&str> = self.aggregate_values().iter().map(|(k, _)| *k).collect();
+            PyKeyError::new_err(format!(
+                "no per-episode values for {} (available: {})",
+                PyString::new(py, name)
+                    .repr()
+                    .map(|r| r.to_string())
+                    .unwrap_or_default(),
+                PyList::new(py, available)
+                    .and_then(|l| l.repr().map(|r| r.to_string()))
+                    .unwrap_or_default(),
+            ))
+        })
+    }
+
+    /// The episode-level bootstrap interval (`zerotouch.metrics.bootstrap_ci`)
+    /// of every aggregate: name -> (low, high).
+    /// Arguments left out take `bootstrap_ci`'s defaults (2000 resamples,
+    /// confidence 0.95, seed 0; the same seed for every aggregate).
+    #[pyo3(signature = (*, n_resamples=None, confidence=None, seed=None))]
+    fn intervals<'py>(
+        &self,
+        py: Python<'py>,
+        n_resamples: Option<&Bound<'py, PyAny>>,
+        confidence: Option<&Bound<'py, PyAny>>,
+        seed: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let bootstrap = py.import("zerotouch.metrics")?.getattr("bootstrap_ci")?;
+        let kwargs = PyDict::new(py);
+        for (name, value) in [
+            ("n_resamples", n_resamples),
+            ("confidence", confidence),
+            ("seed", seed),
+        ] {
+            if let Some(v) = value {
+                kwargs.set_item(name, v)?;
+            }
+        }
+        let out = PyDict::new(py);
+        for (name, _) in self.aggregate_values() {
+            let values = self.per_episode(py, name)?;
+            out.set_item(name, bootstrap.call((values,), Some(&kwargs))?)?;
+        }
+        Ok(out)
+    }
+
+    fn __repr__(slf: &Bound<'_, Self>) -> PyResult<String> {
+        field_repr(slf.as_any(), "MetricsResult", &RESULT_FIELDS)
+    }
+
+    /// Rebuild a result from the state of `__reduce__` (pickling).
+    #[staticmethod]
+    fn _from_state(py: Python<'_>, state: ResultState) -> PyResult<Self> {
+        let (
+            episodes,
+            [wrench, deformation, fstar],
+            wrench_aggregate,
+            deformation_mae,
+            fstar_summary,
+        ) = state;
+        let metric = |t: &Option<Py<EpisodeTable>>| t.as_ref().map(|t| t.get().metric.clone());
+        let consistent = [
+            (metric(&wrench), "wrench", wrench_aggregate.is_some()),
+            (
+                metric(&deformation),
+                "deformation",
+                deformation_mae.is_some(),
+            ),
+            (metric(&fstar), "fstar", fstar_summary.is_some()),
+        ]
+        .iter()
+        .all(|(m, name, has)| m.as_deref().map_or(!has, |m| m == *name && *has));
+        if !consistent {
+            return Err(Error::invalid(
+                "state",
+                "each table with its metric and aggregate",
+                "a mismatch",
+            )
+            .into());
+        }
+        Ok(MetricsResult {
+            episodes: frozen(py, episodes)?,
+            wrench,
+            deformation,
+            fstar,
+            wrench_aggregate,
+            deformation_mae,
+            fstar_summary,
+        })
+    }
+
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, PyAny>, (ResultState,))> {
+        let py = slf.py();
+        let me = slf.get();
+        let state = (
+            me.episodes.bind(py).to_vec()?,
+            [
+                me.wrench.as_ref().map(|t| t.clone_ref(py)),
+                me.deformation.as_ref().map(|t| t.clone_ref(py)),
+                me.fstar.as_ref().map(|t| t.clone_ref(py)),
+            ],
+            me.wrench_aggregate,
+            me.deformation_mae,
+            me.fstar_summary,
+        );
+        Ok((slf.get_type().getattr("_from_state")?, (state,)))
+    }
+}
+
+fn one_shot(py: Python<'_>, config: Config, inputs: Inputs<'_>) -> PyResult<MetricsResult> {
     let report = with_chunk(py, &inputs, Names::ONE_SHOT, |chunk| {
         let mut acc = Accumulator::new(config)?;
         acc.update(chunk)?;
         Ok(acc.compute())
     })?;
-    report_dict(py, report)
+    MetricsResult::wrap(py, report)
 }
 
 /// Per-episode wrench MAE tables (see `zerotouch.metrics.wrench_per_episode`).
@@ -269,7 +725,7 @@ fn wrench_table<'py>(
     target: &Bound<'py, PyAny>,
     episode_index: &Bound<'py, PyAny>,
     mask: Option<&Bound<'py, PyAny>>,
-) -> PyResult<Bound<'py, PyDict>> {
+) -> PyResult<MetricsResult> {
     let inputs = Inputs::new(
         &Names::ONE_SHOT,
         episode_index,
@@ -294,7 +750,7 @@ fn deformation_table<'py>(
     episode_index: &Bound<'py, PyAny>,
     scale: Option<&Bound<'py, PyAny>>,
     mask: Option<&Bound<'py, PyAny>>,
-) -> PyResult<Bound<'py, PyDict>> {
+) -> PyResult<MetricsResult> {
     let config = Config {
         deformation_scale: scale_of(scale)?,
         ..Config::default()
@@ -325,7 +781,7 @@ fn fstar_table<'py>(
     eligible: Option<&Bound<'py, PyAny>>,
     fz: Option<&Bound<'py, PyAny>>,
     contact_threshold: Option<&Bound<'py, PyAny>>,
-) -> PyResult<Bound<'py, PyDict>> {
+) -> PyResult<MetricsResult> {
     let config = Config {
         contact_threshold: threshold_of(contact_threshold)?,
         ..Config::default()
@@ -441,10 +897,10 @@ impl MetricsState {
         Ok(detach(py, || self.lock().merge(&other))?)
     }
 
-    /// Per-episode tables and aggregates as a dict of numpy arrays.
-    fn compute<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+    /// Per-episode tables and aggregates, as a `MetricsResult`.
+    fn compute(&self, py: Python<'_>) -> PyResult<MetricsResult> {
         let report = detach(py, || self.lock().compute());
-        report_dict(py, report)
+        MetricsResult::wrap(py, report)
     }
 
     /// A copy of the state.
@@ -490,5 +946,12 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(fstar_table, m)?)?;
     m.add_function(wrap_pyfunction!(reduction_percent, m)?)?;
     m.add_class::<MetricsState>()?;
+    m.add_class::<EpisodeTable>()?;
+    m.add_class::<MetricsResult>()?;
+    m.add(
+        "WRENCH_COMPONENTS",
+        PyTuple::new(m.py(), WRENCH_COMPONENTS)?,
+    )?;
+    m.add("AGGREGATES", PyTuple::new(m.py(), AGGREGATES)?)?;
     Ok(())
 }
