@@ -550,3 +550,114 @@ def test_releases_the_gil_and_is_threadsafe() -> None:
     with ThreadPoolExecutor(4) as pool:
         got = list(pool.map(lambda _: m.deformation_mae(d["dp"], d["dt"], d["ep"]), range(8)))
     assert got == [want] * 8
+
+
+# ---------------------------------------------------------------- typed results
+def small_result() -> m.MetricsResult:
+    """Two episodes, hand-computable: wrench, deformation and F* (episode 7 has
+    a reference but no eligible frame, so it is dropped from the F* aggregate)."""
+    ep = np.array([3, 3, 7, 7], dtype=np.int64)
+    wp = np.zeros((4, 6), np.float32)
+    wt = np.zeros((4, 6), np.float32)
+    wt[:, 2] = [1.0, 3.0, -2.0, -2.0]  # Fz |err|: episode 3 -> 2.0, episode 7 -> 2.0
+    wt[:, 0] = [0.0, 0.0, 4.0, 0.0]  # Fx |err|: episode 3 -> 0.0, episode 7 -> 2.0
+    dp = np.zeros((4, 2, 2, 3), np.float32)
+    dt = np.full((4, 2, 2, 3), 0.5, np.float32)
+    dt[2:] = 1.5
+    acc = m.MetricsAccumulator()
+    acc.update(
+        ep,
+        wrench_pred=wp,
+        wrench_target=wt,
+        deformation_pred=dp,
+        deformation_target=dt,
+        fstar_pred=np.array([-3.0, -5.0, -1.0, -1.0], np.float32),
+        fstar_reference=np.array([-6.0, -6.0, -2.0, -2.0], np.float32),
+        eligible=np.array([True, True, False, False]),
+    )
+    return acc.compute()
+
+
+def test_results_are_typed_frozen_core_classes() -> None:
+    r = small_result()
+    assert m.MetricsResult is zerotouch._core.MetricsResult
+    assert m.EpisodeTable is zerotouch._core.EpisodeTable
+    assert m.WRENCH_COMPONENTS == COMPONENTS
+    assert m.AGGREGATES == (*COMPONENTS, "deformation", "fstar_mae", "fstar_signed")
+    assert isinstance(r, m.MetricsResult) and isinstance(r.wrench, m.EpisodeTable)
+    for obj, name in ((r, "wrench_mae"), (r.wrench, "episode"), (r.fstar, "values")):
+        with pytest.raises(AttributeError):
+            setattr(obj, name, None)
+    for a in (r.episodes, r.wrench.episode, r.wrench.frames, r.wrench.values["Fz"]):
+        assert not a.flags.writeable
+        with pytest.raises(ValueError):
+            a[0] = 0
+    # values is a fresh dict each time: mutating it leaves the table unchanged
+    r.wrench.values.pop("Fz")
+    assert list(r.wrench.values) == list(COMPONENTS)
+
+
+def test_typed_results_hand_computed() -> None:
+    r = small_result()
+    assert r.n_episodes == 2 and r.episodes.tolist() == [3, 7]
+    w = r.wrench
+    assert w.metric == "wrench" and len(w) == 2 and w.n_dropped == 0
+    assert w.episode.dtype == np.int64 and w.frames.tolist() == [2, 2]
+    assert w.values["Fz"].dtype == np.float64 and w.values["Fz"].tolist() == [2.0, 2.0]
+    assert w.values["Fx"].tolist() == [0.0, 2.0]
+    assert r.wrench_mae == {"Fx": 1.0, "Fy": 0.0, "Fz": 2.0, "Mx": 0.0, "My": 0.0, "Mz": 0.0}
+    assert r.deformation.metric == "deformation" and list(r.deformation.values) == ["mae"]
+    assert r.deformation.values["mae"].tolist() == [0.5, 1.5] and r.deformation_mae == 1.0
+    f = r.fstar
+    assert f.metric == "fstar"
+    assert list(f.values) == ["prediction", "reference", "abs_error", "signed_error"]
+    assert f.values["prediction"][0] == -4.0 and np.isnan(f.values["prediction"][1])
+    assert f.values["reference"].tolist() == [-6.0, -2.0]
+    assert f.values["signed_error"][0] == 2.0 and f.values["abs_error"][0] == 2.0
+    assert f.frames.tolist() == [2, 0] and f.dropped.tolist() == [7] and f.n_dropped == 1
+    assert r.fstar_errors == {"mae": 2.0, "signed": 2.0, "episodes": 1}
+    assert isinstance(r.fstar_errors["episodes"], int)
+    assert r.aggregates() == {**r.wrench_mae, "deformation": 1.0, "fstar_mae": 2.0, "fstar_signed": 2.0}
+    assert list(r.aggregates()) == list(m.AGGREGATES)
+    assert r.per_episode("Fx").tolist() == [0.0, 2.0]
+    assert r.per_episode("fstar_signed")[0] == 2.0
+    with pytest.raises(KeyError, match="'nope'"):
+        r.per_episode("nope")
+    only = m.wrench_per_episode(np.zeros((2, 6)), np.ones((2, 6)), [1, 2])
+    assert only.metric == "wrench" and only.values["Mz"].tolist() == [1.0, 1.0]
+    alone = m.MetricsAccumulator()
+    alone.update([1], wrench_pred=np.zeros((1, 6)), wrench_target=np.ones((1, 6)))
+    res = alone.compute()
+    assert res.deformation is None and res.fstar is None
+    assert res.deformation_mae is None and res.fstar_errors is None
+    with pytest.raises(KeyError, match="deformation"):
+        res.per_episode("deformation")
+
+
+def test_typed_results_to_pandas_repr_pickle_and_intervals() -> None:
+    r = small_result()
+    df = r.fstar.to_pandas()
+    assert df.index.name == "episode" and df.index.tolist() == [3, 7]
+    assert list(df.columns) == ["prediction", "reference", "abs_error", "signed_error", "frames"]
+    assert df["frames"].tolist() == [2, 0] and df.attrs["dropped"] == [7]
+    text = repr(r)
+    assert text.startswith("MetricsResult(episodes=array([3, 7])")
+    assert "wrench=EpisodeTable(metric='wrench', episode=array([3, 7])" in text
+    assert "fstar_errors={'mae': 2.0, 'signed': 2.0, 'episodes': 1}" in text
+    back = pickle.loads(pickle.dumps(r))
+    assert type(back) is m.MetricsResult and repr(back) == repr(r)
+    assert_same(back, r)
+    assert not back.wrench.values["Fz"].flags.writeable
+    with pytest.raises(zerotouch.InvalidInputError, match="metric"):
+        m.EpisodeTable._from_state(("bogus", [1], [], [1], []))
+    # intervals: a numpy percentile bootstrap written here, per aggregate
+    iv = r.intervals(n_resamples=50, seed=3)
+    assert list(iv) == list(r.aggregates())
+    for name, (lo, hi) in iv.items():
+        v = r.per_episode(name)
+        v = v[~np.isnan(v)]
+        means = v[np.random.default_rng(3).integers(0, v.size, size=(50, v.size))].mean(axis=1)
+        assert (lo, hi) == tuple(np.quantile(means, [0.025, 0.975]))
+    assert r.intervals() == r.intervals(n_resamples=2000, confidence=0.95, seed=0)
+    with pytest.raises(zerotouch.InvalidInputError, match="n_resamples"):
+        r.intervals(n_resamples=0)
