@@ -97,62 +97,7 @@ impl<'data> Checkpoint<'data> {
     /// finite values; F16/BF16 are widened to f32.
     pub fn get(&self, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
         self.used.borrow_mut().insert(name.to_string());
-        let view = self.tensors.tensor(name).map_err(|_| {
-            Error::checkpoint(
-                name,
-                format!("a tensor of {}", shape_text(shape)),
-                "no such tensor",
-            )
-        })?;
-        let width = match view.dtype() {
-            Dtype::F32 => 4,
-            Dtype::F16 | Dtype::BF16 => 2,
-            other => {
-                return Err(Error::checkpoint(
-                    name,
-                    "dtype F32, F16 or BF16",
-                    format!("dtype {other:?}"),
-                ))
-            }
-        };
-        if view.shape() != shape {
-            return Err(Error::checkpoint(
-                name,
-                shape_text(shape),
-                shape_text(view.shape()),
-            ));
-        }
-        let count: usize = shape.iter().product();
-        let data = view.data();
-        if data.len() != count * width {
-            return Err(Error::checkpoint(
-                name,
-                format!("{} bytes of data", count * width),
-                format!("{} bytes", data.len()),
-            ));
-        }
-        let values: Vec<f32> = match view.dtype() {
-            Dtype::F32 => data
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                .collect(),
-            Dtype::F16 => data
-                .chunks_exact(2)
-                .map(|b| f16_to_f32(u16::from_le_bytes([b[0], b[1]])))
-                .collect(),
-            _ => data
-                .chunks_exact(2)
-                .map(|b| f32::from_bits((u16::from_le_bytes([b[0], b[1]]) as u32) << 16))
-                .collect(),
-        };
-        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-            return Err(Error::checkpoint(
-                name,
-                "finite values",
-                format!("{} at flat index {i}", values[i]),
-            ));
-        }
-        Ok(values)
+        read_tensor(&self.tensors, name, shape)
     }
 
     /// Error on the first (sorted) tensor in the file that was never asked for.
@@ -172,6 +117,68 @@ impl<'data> Checkpoint<'data> {
             )),
         }
     }
+}
+
+/// Tensor `name` of `tensors` as f32: it must exist, have `shape`, dtype
+/// F32/F16/BF16 (widened) and finite values. Bytes are copied, never cast, so
+/// unaligned data is fine. Shared by every safetensors loader of the crate.
+pub fn read_tensor(tensors: &SafeTensors<'_>, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
+    let view = tensors.tensor(name).map_err(|_| {
+        Error::checkpoint(
+            name,
+            format!("a tensor of {}", shape_text(shape)),
+            "no such tensor",
+        )
+    })?;
+    let width = match view.dtype() {
+        Dtype::F32 => 4,
+        Dtype::F16 | Dtype::BF16 => 2,
+        other => {
+            return Err(Error::checkpoint(
+                name,
+                "dtype F32, F16 or BF16",
+                format!("dtype {other:?}"),
+            ))
+        }
+    };
+    if view.shape() != shape {
+        return Err(Error::checkpoint(
+            name,
+            shape_text(shape),
+            shape_text(view.shape()),
+        ));
+    }
+    let count: usize = shape.iter().product();
+    let data = view.data();
+    if data.len() != count * width {
+        return Err(Error::checkpoint(
+            name,
+            format!("{} bytes of data", count * width),
+            format!("{} bytes", data.len()),
+        ));
+    }
+    let values: Vec<f32> = match view.dtype() {
+        Dtype::F32 => data
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect(),
+        Dtype::F16 => data
+            .chunks_exact(2)
+            .map(|b| f16_to_f32(u16::from_le_bytes([b[0], b[1]])))
+            .collect(),
+        _ => data
+            .chunks_exact(2)
+            .map(|b| f32::from_bits((u16::from_le_bytes([b[0], b[1]]) as u32) << 16))
+            .collect(),
+    };
+    if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+        return Err(Error::checkpoint(
+            name,
+            "finite values",
+            format!("{} at flat index {i}", values[i]),
+        ));
+    }
+    Ok(values)
 }
 
 /// IEEE half to single precision (exact).

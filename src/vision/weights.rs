@@ -8,11 +8,11 @@
 use std::cell::RefCell;
 use std::collections::BTreeSet;
 
-use safetensors::{Dtype, SafeTensors};
+use safetensors::SafeTensors;
 
 use super::config::VitConfig;
 use crate::error::{Error, Result};
-use crate::model::checkpoint::f16_to_f32;
+use crate::model::checkpoint::read_tensor;
 
 /// The two tensor-name layouts the loader reads.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -100,62 +100,7 @@ impl<'data> Tensors<'data> {
     /// Tensor `name` as f32, checked against `shape`.
     pub fn get(&self, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
         self.used.borrow_mut().insert(name.to_string());
-        let view = self.tensors.tensor(name).map_err(|_| {
-            Error::checkpoint(
-                name,
-                format!("a tensor of {}", shape_text(shape)),
-                "no such tensor",
-            )
-        })?;
-        let width = match view.dtype() {
-            Dtype::F32 => 4,
-            Dtype::F16 | Dtype::BF16 => 2,
-            other => {
-                return Err(Error::checkpoint(
-                    name,
-                    "dtype F32, F16 or BF16",
-                    format!("dtype {other:?}"),
-                ))
-            }
-        };
-        if view.shape() != shape {
-            return Err(Error::checkpoint(
-                name,
-                shape_text(shape),
-                shape_text(view.shape()),
-            ));
-        }
-        let count: usize = shape.iter().product();
-        let data = view.data();
-        if data.len() != count * width {
-            return Err(Error::checkpoint(
-                name,
-                format!("{} bytes of data", count * width),
-                format!("{} bytes", data.len()),
-            ));
-        }
-        let values: Vec<f32> = match view.dtype() {
-            Dtype::F32 => data
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                .collect(),
-            Dtype::F16 => data
-                .chunks_exact(2)
-                .map(|b| f16_to_f32(u16::from_le_bytes([b[0], b[1]])))
-                .collect(),
-            _ => data
-                .chunks_exact(2)
-                .map(|b| f32::from_bits((u16::from_le_bytes([b[0], b[1]]) as u32) << 16))
-                .collect(),
-        };
-        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-            return Err(Error::checkpoint(
-                name,
-                "finite values",
-                format!("{} at flat index {i}", values[i]),
-            ));
-        }
-        Ok(values)
+        read_tensor(&self.tensors, name, shape)
     }
 
     /// Error on the first (sorted) tensor that was never asked for.
