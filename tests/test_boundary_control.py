@@ -313,7 +313,11 @@ def test_safety_properties_in_both_modes(mode: str, closed_up: bool, step: float
             if not ok:
                 assert cmd == previous  # non-finite never moves
         if mode == "measured" and before == ctl.state == "closing" and ok and cmd != previous:
-            assert abs(cmd - g) <= step * (1 + 1e-12)  # one step from the gripper
+            clamped = min(max(g, 0.0), 1.0)
+            if previous is None and abs(clamped - g) > step:
+                assert cmd == clamped  # no command yet, reading far outside: nearest valid position
+            else:
+                assert abs(cmd - g) <= step * (1 + 1e-12)  # one step from the gripper
         if ctl.state == "fault" and ctl.reason == "closed_without_target":
             assert ctl.held_position == closed or (
                 mode == "measured" and g is not None and sign * (g - closed) >= 0)

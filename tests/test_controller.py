@@ -483,7 +483,12 @@ def test_properties(
         if math.isfinite(g) and cmd != ctl.held_position:
             assert abs(cmd - min(max(g, lo), hi)) <= step * (1 + 1e-12) or cmd == previous
             if before == ctl.state == "closing" and cmd != previous and math.isfinite(fz):
-                assert abs(cmd - g) <= step * (1 + 1e-12)
+                clamped = min(max(g, lo), hi)
+                if previous is None and abs(clamped - g) > step:
+                    # No command yet and the reading far outside: the nearest valid position.
+                    assert cmd == clamped
+                else:
+                    assert abs(cmd - g) <= step * (1 + 1e-12)
         # Non-finite decision input never moves: held, measured, or the last command.
         if before != "approach" and not (math.isfinite(fz) and math.isfinite(g)):
             expected = held if held is not None else (
