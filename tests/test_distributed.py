@@ -8,11 +8,10 @@ import time
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+import ray  # the ``ray`` extra is part of the test extra: a missing install fails, never skips
 
-ray = pytest.importorskip("ray")  # the optional ``ray`` extra (in the test extra)
-
-import zerotouch  # noqa: E402
-from zerotouch.datasets import load_lerobot  # noqa: E402
+import zerotouch
+from zerotouch.datasets import load_lerobot
 
 
 @pytest.fixture(scope="module")

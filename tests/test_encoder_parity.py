@@ -87,7 +87,8 @@ def test_timm_layout_gives_the_same_tokens(small: tuple[object, pathlib.Path], t
 
 def test_timm_model_matches(tmp_path: pathlib.Path) -> None:
     """timm's own vit_small_patch14_dinov2 (random weights, narrowed) at its native grid."""
-    timm = pytest.importorskip("timm")
+    import timm
+
     torch.manual_seed(4)
     model = timm.create_model(
         "vit_small_patch14_dinov2", pretrained=False, img_size=224, embed_dim=128, depth=2, num_heads=2
