@@ -50,20 +50,7 @@ impl<'data> Checkpoint<'data> {
     /// Parse the safetensors header and the config. Tensors are checked later,
     /// when the model asks for them.
     pub fn parse(bytes: &'data [u8]) -> Result<Checkpoint<'data>> {
-        if bytes.is_empty() {
-            return Err(Error::checkpoint(
-                "file",
-                "a safetensors file",
-                "an empty file",
-            ));
-        }
-        let tensors = SafeTensors::deserialize(bytes).map_err(|e| {
-            Error::checkpoint(
-                "file",
-                "a safetensors file",
-                format!("a truncated or corrupt file ({e})"),
-            )
-        })?;
+        let tensors = deserialize(bytes)?;
         let (_, metadata) = SafeTensors::read_metadata(bytes)
             .map_err(|e| Error::checkpoint("file", "a safetensors file", e.to_string()))?;
         let text = metadata
@@ -117,6 +104,25 @@ impl<'data> Checkpoint<'data> {
             )),
         }
     }
+}
+
+/// Parse a safetensors header: an empty, truncated or corrupt file is a
+/// `CheckpointError` on key `file`. Shared by every safetensors loader of the crate.
+pub fn deserialize(bytes: &[u8]) -> Result<SafeTensors<'_>> {
+    if bytes.is_empty() {
+        return Err(Error::checkpoint(
+            "file",
+            "a safetensors file",
+            "an empty file",
+        ));
+    }
+    SafeTensors::deserialize(bytes).map_err(|e| {
+        Error::checkpoint(
+            "file",
+            "a safetensors file",
+            format!("a truncated or corrupt file ({e})"),
+        )
+    })
 }
 
 /// Tensor `name` of `tensors` as f32: it must exist, have `shape`, dtype

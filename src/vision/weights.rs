@@ -12,7 +12,7 @@ use safetensors::SafeTensors;
 
 use super::config::VitConfig;
 use crate::error::{Error, Result};
-use crate::model::checkpoint::read_tensor;
+use crate::model::checkpoint::{deserialize, read_tensor};
 
 /// The two tensor-name layouts the loader reads.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -47,20 +47,7 @@ pub struct Tensors<'data> {
 impl<'data> Tensors<'data> {
     /// Parse the header and detect the layout.
     pub fn parse(bytes: &'data [u8]) -> Result<Tensors<'data>> {
-        if bytes.is_empty() {
-            return Err(Error::checkpoint(
-                "file",
-                "a safetensors file",
-                "an empty file",
-            ));
-        }
-        let tensors = SafeTensors::deserialize(bytes).map_err(|e| {
-            Error::checkpoint(
-                "file",
-                "a safetensors file",
-                format!("a truncated or corrupt file ({e})"),
-            )
-        })?;
+        let tensors = deserialize(bytes)?;
         let names = tensors.names();
         let has = |n: &str| names.contains(&n);
         let layout = if has("embeddings.cls_token") {
