@@ -1,43 +1,59 @@
-"""Simulated visuo-tactile grasp episodes from the MuJoCo scene, in LeRobot v3.0 layout.
+"""Simulated visuo-tactile grasp demonstrations from the grasp benchmark's world, in LeRobot v3.0.
 
-Each episode is one scripted grasp in :class:`zerotouch.sim.scene.GraspEnv`, recorded at
-``fps`` frames per second (one control tick per frame):
+One world: the dataset and the closed-loop benchmark (:mod:`zerotouch.sim`) share the
+scene, the objects and their perturbations, the grasp poses
+(:func:`zerotouch.sim.protocol.make_trial`) and the lift-and-hold protocol
+(:func:`zerotouch.sim.protocol.run_trial`).
 
-1. **approach** -- the gripper (open to the object width plus a margin) descends from
-   ``approach_height`` above the grasp pose to the grasp pose; no contact. These are
-   the pre-contact frames that supervise F*.
-2. **closing** -- the closure command advances by ``close_step`` per frame (a
-   position-controlled squeeze) until the left pad's normal force reaches the
-   episode's required grip force, then the command is held (the data-collection
-   operator's choice of a closure that lifts and holds).
-3. **settle** and **lift** -- the gripper is held for ``settle_frames`` frames, then
-   the base lifts the object by 5 cm and holds it.
+**An episode is a demonstration**, as in the paper's data collection: for one grasp
+configuration, :func:`zerotouch.sim.reference.find_reference` tightens the closure
+target step by step until the object is lifted 5 cm and held 2 s without observable
+slip; the successful trial is then replayed deterministically
+(:func:`zerotouch.sim.reference.replay_demo`) with a recorder that renders the wrist
+camera and reads the pad (rendering only the demonstration, never the failed
+attempts, is ~8x cheaper than recording every attempt). The episode holds the
+approach, the closing, the settle, the lift and the 2 s hold. A configuration whose
+search finds no successful closure is skipped and replaced by the next configuration
+of the same condition (deterministically, and counted in ``info.json``).
 
-The required grip force is the friction-limited force to carry the object with both
-pads, times a safety factor, raised for off-centre grasps (a lever arm about the
-pinch axis), capped below the object's compression limit:
-``F = min(safety * m g / (2 mu) * (1 + lever_gain * |offset|), limit_fraction * limit)`` -- it
-depends on the (visible) object and grasp configuration, and on the (invisible) mass.
+Frames are recorded every ``record_every``-th control tick (default 2: the 50 Hz
+control loop recorded at 25 fps). Per frame: the wrist-camera RGB image
+(:func:`zerotouch.sim.make_renderer`, camera :data:`zerotouch.sim.WRIST_CAMERA`), the
+state ``[closure, gx, gy, gz]`` (``observation.state``), the left-pad wrench ``Fx..Mz``
+in the sensor frame (compression negative; also ``observation.environment_state``),
+the action ``[TCP target x, y, z, commanded closure]``, the gravity direction in the
+gripper frame and the (18, 24, 3) deformation / (18, 24) contact maps of the
+elastic-pad model (:mod:`zerotouch.tactile`), stored flat (see :func:`features`).
 
-Per frame the dataset stores the wrist-camera RGB image (headless ``mujoco.Renderer``;
-EGL or OSMesa is chosen without a display), the state vector ``[closure, gx, gy, gz]``
-(``observation.state``), the wrench again as ``observation.environment_state``, the action ``[TCP target x, y, z, commanded closure]``, the
-gravity direction in the gripper frame, the left-pad wrench ``Fx..Mz`` in the sensor
-frame (compression negative) and the (18, 24, 3) deformation / (18, 24) contact maps
-of the elastic-pad model (:mod:`zerotouch.tactile`) computed from the contacts on that
-pad, stored flat (see :func:`features`).
+Splits by episode, like the paper (:func:`episode_specs`):
 
-Splits by episode, like the paper: ``train`` (seen objects ``box`` and ``bottle``,
-centred grasps with seeded pose and object variation), ``validation`` (held-out
-grasp configurations of the training objects, stronger object variations and a
-colour/instance variation) and ``test`` (unseen object ``can``, an off-centre grasp
-of the bottle near its end, and the water-filled bottle: a load shift).
+- ``train`` -- seen objects with seen grasps: the conditions of
+  :data:`zerotouch.sim.protocol.TRAINING_CONDITIONS` (the benchmark's seen box and
+  centred bottle plus boxes, cylinders and a cup of several sizes, masses, frictions
+  and colours, centred and off-centre grasps);
+- ``validation`` -- held-out grasp configurations of the same objects (the same
+  conditions drawn from a separate seed stream: configurations never in train);
+- ``test`` -- the benchmark's three :data:`zerotouch.sim.protocol.PAPER_CONDITIONS`
+  (unseen can, off-centre bottle, filled bottle), from their own seed stream;
+  ``condition`` is the benchmark key. None of them appears in train or validation.
+
+Seeds: split ``s`` of a dataset with seed ``seed`` draws its configurations with
+``make_trial(condition, index, seed=split_seed(seed, s))`` -- a 32-bit stream seed,
+never one of the small seeds a benchmark table is run with.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable
-from dataclasses import asdict, dataclass, replace
+import concurrent.futures as cf
+import hashlib
+import json
+import math
+import multiprocessing as mp
+import os
+import shutil
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -59,42 +75,79 @@ from zerotouch.datasets.lerobot import (
 )
 from zerotouch.tactile import PadModel, pad_maps
 
-__all__ = ["ACTION_NAMES", "ENV_STATE", "GRIPPER_ACTION_INDEX", "STATE_NAMES", "EpisodeSpec", "GeneratorConfig", "episode_specs", "generate_dataset", "record_episode", "features"]
+__all__ = [
+    "ACTION_NAMES",
+    "ENV_STATE",
+    "GRIPPER_ACTION_INDEX",
+    "SPLITS",
+    "STATE_NAMES",
+    "EpisodeSpec",
+    "GeneratorConfig",
+    "NoDemonstrationError",
+    "episode_specs",
+    "features",
+    "generate_dataset",
+    "record_episode",
+    "split_seed",
+]
 
 SPLITS = ("train", "validation", "test")
+PAPER_COUNTS = (187, 31, 46)
+"""The paper's episode counts (train, validation, test): the defaults."""
+
+GENERATOR_RECORD = "zerotouch_generator.json"
+"""File in ``meta/`` with the generator's counts, skipped configurations and wall time."""
+
+_STREAM = 0x5EED_DA7A  # seed-stream tag of the dataset (distinct from the benchmark's)
+_MAX_CANDIDATES = 1000  # configurations tried per (split, condition) before giving up
+
+
+class NoDemonstrationError(LookupError):
+    """The reference search found no closure that lifts and holds a configuration."""
 
 
 @dataclass(frozen=True)
 class EpisodeSpec:
-    """One scripted grasp.
+    """One planned demonstration.
 
     Attributes:
         split: ``train``, ``validation`` or ``test``.
-        condition: what the episode varies (``seen``, ``held_out_grasp``,
-            ``object_variation``, ``color_variation``, ``unseen_object``,
-            ``off_center``, ``load_shift``).
-        object: catalogue object name (:data:`zerotouch.sim.objects.CATALOG`).
-        seed: seed of the object's physical perturbation.
-        variation: perturbation scale (0 = the catalogue object).
-        offset: grasp offset along the object's long axis (world x), m.
-        yaw: rotation of the grasp about world z, rad.
-        tilt: lean about the gripper y (pinch) axis, rad (changes gravity in the gripper frame).
-        roll: rotation about the gripper x axis, rad (tilts the pinch axis).
-        height: grasp height offset from the object's centre, m.
-        rgba: colour override, or None.
+        condition: condition key (:data:`zerotouch.sim.protocol.TRAINING_CONDITIONS`
+            for train/validation, :data:`zerotouch.sim.protocol.PAPER_CONDITIONS`
+            for test).
+        index: trial index within the condition's stream.
+        seed: the stream seed passed to :func:`zerotouch.sim.protocol.make_trial`.
     """
 
     split: str
     condition: str
-    object: str
+    index: int
     seed: int
-    variation: float = 1.0
-    offset: float = 0.0
-    yaw: float = 0.0
-    tilt: float = 0.0
-    roll: float = 0.0
-    height: float = 0.0
-    rgba: tuple[float, float, float, float] | None = None
+
+    @property
+    def object(self) -> str:
+        """The condition's catalogue object name."""
+        from zerotouch.sim.protocol import _condition
+
+        return _condition(self.condition).object
+
+    def trial(self) -> Any:
+        """The :class:`zerotouch.sim.protocol.TrialConfig` of this episode."""
+        from zerotouch.sim.protocol import make_trial
+
+        return make_trial(self.condition, self.index, seed=self.seed)
+
+
+def _default_protocol() -> Any:
+    from zerotouch.sim.protocol import ProtocolSpec
+
+    return ProtocolSpec()
+
+
+def _default_search() -> Any:
+    from zerotouch.sim.reference import ReferenceSpec
+
+    return ReferenceSpec()
 
 
 @dataclass(frozen=True)
@@ -103,34 +156,35 @@ class GeneratorConfig:
 
     Attributes:
         image_size: wrist image height = width, pixels.
-        fps: frames per second (= control rate of the scene).
-        approach_height: start height above the grasp pose, m.
-        open_margin: initial pad gap minus object width, m.
-        close_step: closure increment per frame while closing.
-        settle_frames: frames held after closing, before the lift.
-        lift: lift height, m.
-        lift_hold_frames: frames held after the lift.
-        safety: safety factor of the required grip force.
-        lever_gain: growth of the grip force per metre of grasp offset.
-        limit_fraction: the grip force never exceeds this fraction of the object's
-            compression limit (the operator does not crush the object).
-        max_closing_frames: closing gives up after this many frames.
-        pad: the elastic-pad model.
+        record_every: record every k-th control tick (``fps = control_hz / k``).
+        protocol: the trial protocol (the benchmark's by default).
+        search: the reference-F* search (the benchmark's by default).
+        pad: the elastic-pad model of the tactile maps.
+        settle_frames: ignored (kept for old call sites: the protocol fixes the timing).
+        lift_hold_frames: ignored (as ``settle_frames``).
     """
 
     image_size: int = 64
-    fps: int = 25
-    approach_height: float = 0.05
-    open_margin: float = 0.02
-    close_step: float = 0.01
-    settle_frames: int = 10
-    lift: float = 0.05
-    lift_hold_frames: int = 6
-    safety: float = 5.0
-    lever_gain: float = 10.0
-    limit_fraction: float = 0.8
-    max_closing_frames: int = 60
+    record_every: int = 2
+    protocol: Any = field(default_factory=_default_protocol)
+    search: Any = field(default_factory=_default_search)
     pad: PadModel = PadModel(height=0.030, width=0.024)
+    settle_frames: int | None = None
+    lift_hold_frames: int | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.image_size, bool) or not isinstance(self.image_size, int) or not 8 <= self.image_size <= 1024:
+            raise ValueError(f"image_size: expected an integer in [8, 1024], found {self.image_size!r}")
+        if isinstance(self.record_every, bool) or not isinstance(self.record_every, int) or not 1 <= self.record_every <= 100:
+            raise ValueError(f"record_every: expected an integer in [1, 100], found {self.record_every!r}")
+        hz = float(self.protocol.control_hz) / self.record_every
+        if abs(hz - round(hz)) > 1e-9:
+            raise ValueError(f"record_every: expected a divisor of the control rate {self.protocol.control_hz} Hz, found {self.record_every}")
+
+    @property
+    def fps(self) -> int:
+        """Recorded frames per second."""
+        return int(round(float(self.protocol.control_hz) / self.record_every))
 
 
 STATE_NAMES = ["gripper_closure", *GRAVITY_NAMES]
@@ -171,90 +225,73 @@ def features(image_size: int, grid: tuple[int, int] = (18, 24)) -> dict[str, dic
     }
 
 
-def episode_specs(n_train: int = 48, n_validation: int = 12, n_test: int = 12, *, seed: int = 0) -> list[EpisodeSpec]:
-    """The paper-like episode plan: train, validation and test conditions.
+def split_seed(seed: int, split: str) -> int:
+    """The 32-bit seed-stream of ``split`` in a dataset with seed ``seed``."""
+    if split not in SPLITS:
+        raise ValueError(f"split: expected one of {list(SPLITS)}, found {split!r}")
+    return int(np.random.SeedSequence([int(seed), _STREAM, SPLITS.index(split)]).generate_state(1)[0])
+
+
+def _count(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 <= int(value) <= 100_000:
+        raise ValueError(f"{name}: expected an integer in [0, 100000], found {value!r}")
+    return int(value)
+
+
+def episode_specs(
+    n_train: int = PAPER_COUNTS[0],
+    n_validation: int = PAPER_COUNTS[1],
+    n_test: int = PAPER_COUNTS[2],
+    *,
+    seed: int = 0,
+    train_conditions: Sequence[str] | None = None,
+) -> list[EpisodeSpec]:
+    """The paper-like episode plan (defaults: the paper's 187 / 31 / 46 episodes).
+
+    Train and validation episodes go round-robin over ``train_conditions``; test
+    episodes round-robin over the three paper conditions. Slot ``k`` of a condition
+    in a split is its trial index ``k`` in that split's seed stream
+    (:func:`split_seed`).
 
     Args:
-        n_train: training episodes (box and bottle, centred grasps, seeded variation).
-        n_validation: validation episodes, split evenly over held-out grasps, object
-            variations and colour variations.
-        n_test: test episodes, split evenly over the unseen can, an off-centre
-            bottle grasp and the filled bottle.
-        seed: seed of the plan.
+        n_train: training episodes.
+        n_validation: validation episodes (held-out configurations of the training
+            conditions).
+        n_test: test episodes (unseen can, off-centre bottle, filled bottle).
+        seed: dataset seed.
+        train_conditions: keys of :data:`zerotouch.sim.protocol.TRAINING_CONDITIONS`
+            (default all of them).
 
     Returns:
         The specs in split order (train, validation, test).
     """
-    rng = np.random.default_rng(seed)
+    from zerotouch.sim.protocol import PAPER_CONDITIONS, TRAINING_CONDITIONS
+
+    counts = (_count("n_train", n_train), _count("n_validation", n_validation), _count("n_test", n_test))
+    conds = list(TRAINING_CONDITIONS) if train_conditions is None else list(train_conditions)
+    if not conds:
+        raise ValueError("train_conditions: expected at least one condition, found none")
+    for c in conds:
+        if c not in TRAINING_CONDITIONS:
+            raise ValueError(f"train_conditions: expected keys of {sorted(TRAINING_CONDITIONS)}, found {c!r}")
     specs: list[EpisodeSpec] = []
-
-    def pose(offset_range: tuple[float, float], tilt: float) -> dict[str, float]:
-        lo, hi = offset_range
-        return {
-            "offset": float(rng.choice([-1.0, 1.0]) * rng.uniform(lo, hi)),
-            "yaw": float(rng.uniform(-0.25, 0.25)),
-            "tilt": float(rng.uniform(-tilt, tilt)),
-            "roll": float(rng.uniform(-0.5 * tilt, 0.5 * tilt)),
-            "height": float(rng.uniform(-0.004, 0.006)),
-        }
-
-    train_objects = ("box", "bottle")
-    for i in range(n_train):
-        specs.append(EpisodeSpec("train", "seen", train_objects[i % 2], seed=int(rng.integers(1 << 30)), **pose((0.0, 0.015), 0.25)))
-    kinds = ("held_out_grasp", "object_variation", "color_variation")
-    for i in range(n_validation):
-        kind = kinds[i % 3]
-        obj = train_objects[(i // 3) % 2]
-        s = int(rng.integers(1 << 30))
-        if kind == "held_out_grasp":
-            specs.append(EpisodeSpec("validation", kind, obj, seed=s, **pose((0.015, 0.025), 0.35)))
-        elif kind == "object_variation":
-            specs.append(EpisodeSpec("validation", kind, obj, seed=s, variation=2.0, **pose((0.0, 0.015), 0.25)))
-        else:
-            tint = tuple(float(x) for x in rng.uniform(0.2, 0.9, 3)) + (1.0,)
-            specs.append(EpisodeSpec("validation", kind, obj, seed=s, rgba=tint, **pose((0.0, 0.015), 0.25)))  # type: ignore[arg-type]
-    tests = (("unseen_object", "can", (0.0, 0.012)), ("off_center", "bottle", (0.055, 0.065)), ("load_shift", "bottle_filled", (0.0, 0.015)))
-    for i in range(n_test):
-        kind, obj, rng_off = tests[i % 3]
-        specs.append(EpisodeSpec("test", kind, obj, seed=int(rng.integers(1 << 30)), **pose(rng_off, 0.25)))
+    for split, n in zip(SPLITS, counts):
+        pool = list(PAPER_CONDITIONS) if split == "test" else conds
+        s = split_seed(seed, split)
+        specs += [EpisodeSpec(split, pool[i % len(pool)], i // len(pool), s) for i in range(n)]
     return specs
-
-
-def _grasp_pose(spec: EpisodeSpec, obj: Any) -> Any:
-    from zerotouch.sim.scene import GraspPose
-
-    return GraspPose(position=(spec.offset, 0.0, obj.half_height + spec.height), yaw=spec.yaw, tilt=spec.tilt, roll=spec.roll)
-
-
-def required_force(obj: Any, spec: EpisodeSpec, config: GeneratorConfig) -> float:
-    """The grip force (N, > 0) the scripted closure squeezes to (see module doc)."""
-    force = config.safety * obj.mass * 9.81 / (2.0 * obj.friction) * (1.0 + config.lever_gain * abs(spec.offset))
-    return float(min(force, config.limit_fraction * obj.compression_limit))
-
-
-def _ensure_gl() -> None:
-    """Pick a headless OpenGL backend right before mujoco renders (never at import)."""
-    from zerotouch._rendering import ensure_gl_backend
-
-    ensure_gl_backend()
 
 
 class _Recorder:
     """Renders the wrist camera and reads the pad of one environment."""
 
     def __init__(self, env: Any, config: GeneratorConfig) -> None:
-        _ensure_gl()
-        import mujoco
-
-        from zerotouch.sim.scene import WRIST_CAMERA
+        from zerotouch.sim.scene import WRIST_CAMERA, make_renderer
 
         self.env = env
         self.config = config
         self.camera = WRIST_CAMERA
-        self.renderer = mujoco.Renderer(env.model, config.image_size, config.image_size)
-        flags = self.renderer.scene.flags
-        for f in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX):
-            flags[f] = 0
+        self.renderer = make_renderer(env.model, config.image_size)
 
     def close(self) -> None:
         self.renderer.close()
@@ -286,128 +323,309 @@ class _Recorder:
         }
 
 
-def record_episode(spec: EpisodeSpec, config: GeneratorConfig = GeneratorConfig(), *, recorder: Any = None) -> tuple[dict[str, NDArray[Any]], dict[str, Any]]:
-    """Simulate and record one episode.
+class _TickRecorder:
+    """``run_trial``'s ``on_tick`` hook: records every k-th tick of one trial."""
+
+    def __init__(self, config: GeneratorConfig) -> None:
+        self.config = config
+        self.rec: _Recorder | None = None
+        self.frames: list[dict[str, Any]] = []
+        self.phases: list[str] = []
+        self.ticks = 0
+
+    def __call__(self, env: Any, obs: dict[str, Any], command: float, phase: str) -> None:
+        if self.rec is None:
+            self.rec = _Recorder(env, self.config)
+        if self.ticks % self.config.record_every == 0:
+            self.frames.append(self.rec.frame(command))
+            self.phases.append(phase)
+        self.ticks += 1
+
+    def close(self) -> None:
+        if self.rec is not None:
+            self.rec.close()
+            self.rec = None
+
+
+def record_episode(spec: EpisodeSpec, config: GeneratorConfig | None = None) -> tuple[dict[str, NDArray[Any]], dict[str, Any]]:
+    """Search the reference F* of ``spec``'s configuration and record its demonstration.
 
     Args:
-        spec: the grasp to record.
-        config: generator settings.
-        recorder: internal reuse hook (None: a fresh environment and renderer).
+        spec: the planned episode.
+        config: generator settings (default :class:`GeneratorConfig`).
 
     Returns:
         ``(frames, meta)``: feature name -> (T, ...) arrays, and the episode's
-        metadata (split, condition, object, success, required force, ...).
-    """
-    _ensure_gl()  # before the scene imports mujoco
-    from zerotouch.sim.objects import get_object
-    from zerotouch.sim.scene import GraspEnv
+        metadata (the ``zerotouch.episode`` JSON): ``split``, ``condition``,
+        ``object``, ``appearance``, ``trial_index``, ``trial_seed``, ``stream_seed``,
+        ``fstar_ref`` (the search's F* label, N), ``demo_target`` (the
+        demonstration's closing target, N), ``required_force`` (``-demo_target``),
+        ``search_trials``, ``closing_start`` (first closing frame) and
+        ``start_<phase>`` (first frame of each phase), ``success``, ``lifted``, ``peak_compression``, the
+        object's ``mass``/``friction``/``compression_limit`` and the pose
+        (``offset``, ``yaw``, ``tilt``, ``roll``, ``position_x/y/z``), ``record_every``.
 
-    obj = get_object(spec.object)
-    if spec.variation > 0:
-        obj = obj.perturbed(np.random.default_rng(spec.seed), scale=spec.variation)
-    if spec.rgba is not None:
-        obj = replace(obj, rgba=spec.rgba)
-    env = GraspEnv(obj, control_hz=float(config.fps))
-    rec = _Recorder(env, config)
+    Raises:
+        NoDemonstrationError: the search found no successful closure.
+    """
+    from zerotouch.sim.protocol import PHASES
+    from zerotouch.sim.reference import find_reference, replay_demo
+
+    config = config or GeneratorConfig()
+    trial = spec.trial()
+    ref = find_reference(trial, spec=config.protocol, search=config.search)
+    if ref.demo is None or not math.isfinite(ref.fstar):
+        raise NoDemonstrationError(f"{spec.split}/{spec.condition}/{spec.index}: {ref.reason or 'no label'}")
+    rec = _TickRecorder(config)
     try:
-        pose = _grasp_pose(spec, obj)
-        gap = 2.0 * obj.half_width + config.open_margin
-        start = replace(pose, position=(pose.position[0], pose.position[1], pose.position[2] + config.approach_height))
-        env.reset(start, closure=env.closure_for_gap(gap))
-        env.set_base_target(pose.position)
-        frames: list[dict[str, Any]] = []
-        command = env.closure
-        target = required_force(obj, spec, config)
-        # approach: until the base reaches the grasp pose (plus two still frames)
-        n_approach = int(np.ceil(config.approach_height / env.gripper.base_speed * config.fps)) + 2
-        for _ in range(n_approach):
-            env.step(command)
-            frames.append(rec.frame(command))
-        # closing: advance the command until the required force is reached
-        closing_start = len(frames)
-        reached = False
-        for _ in range(config.max_closing_frames):
-            command = min(1.0, command + config.close_step)
-            env.step(command)
-            frames.append(rec.frame(command))
-            if -float(frames[-1][WRENCH][2]) >= target:
-                reached = True
-                command = env.closure
-                break
-        for _ in range(config.settle_frames):
-            env.step(command)
-            frames.append(rec.frame(command))
-        z0 = float(env.object_position[2])
-        env.set_base_target(np.asarray(pose.position) + np.array([0.0, 0.0, config.lift]))
-        n_lift = int(np.ceil(config.lift / env.gripper.base_speed * config.fps)) + config.lift_hold_frames
-        for _ in range(n_lift):
-            env.step(command)
-            frames.append(rec.frame(command))
-        lifted = float(env.object_position[2]) - z0
-        success = bool(reached and lifted > 0.8 * config.lift and env.peak_compression() <= obj.compression_limit)
+        demo = replay_demo(trial, ref, rec, spec=config.protocol, search=config.search)
     finally:
         rec.close()
-    out = {k: np.stack([f[k] for f in frames]) for k in frames[0]}
+    frames = {k: np.stack([f[k] for f in rec.frames]) for k in rec.frames[0]}
+    starts = {p: rec.phases.index(p) for p in PHASES if p in rec.phases}
+    obj = trial.obj
     meta = {
         "split": spec.split,
         "condition": spec.condition,
-        "object": spec.object,
+        "object": obj.name,
         "appearance": obj.appearance,
+        "trial_index": spec.index,
+        "trial_seed": int(trial.seed),
+        "stream_seed": int(spec.seed),
+        "fstar_ref": float(ref.fstar),
+        "demo_target": float(ref.demo_target),
+        "required_force": -float(ref.demo_target),
+        "search_trials": len(ref.trials),
+        "closing_start": int(starts.get("closing", 0)),
+        **{f"start_{p}": int(i) for p, i in starts.items()},
+        "success": bool(demo.success),
+        "lifted": float(demo.lift),
+        "peak_compression": float(demo.peak_compression),
         "mass": float(obj.mass),
         "friction": float(obj.friction),
-        "offset": spec.offset,
-        "tilt": spec.tilt,
-        "roll": spec.roll,
-        "yaw": spec.yaw,
-        "required_force": target,
-        "closing_start": closing_start,
-        "success": success,
-        "lifted": lifted,
+        "compression_limit": float(obj.compression_limit),
+        "offset": float(trial.offset),
+        **{f"position_{a}": float(x) for a, x in zip("xyz", trial.pose.position)},
+        "yaw": float(trial.pose.yaw),
+        "tilt": float(trial.pose.tilt),
+        "roll": float(trial.pose.roll),
+        "record_every": int(config.record_every),
     }
-    return out, meta
+    return frames, meta
 
 
-def _progress(iterable: Iterable[Any], total: int, desc: str, enabled: bool) -> Iterable[Any]:
+# ------------------------------------------------------------------ the generator
+
+
+def _shard_name(spec: EpisodeSpec) -> str:
+    return f"{spec.split}-{spec.condition}-{spec.seed}-{spec.index:05d}"
+
+
+def _job(args: tuple[EpisodeSpec, GeneratorConfig, str]) -> tuple[EpisodeSpec, bool, float]:
+    """Record one candidate into ``work/<name>.npz`` (or mark it failed)."""
+    spec, config, work = args
+    t0 = time.perf_counter()
+    base = Path(work) / _shard_name(spec)
+    try:
+        frames, meta = record_episode(spec, config)
+    except NoDemonstrationError as e:
+        tmp = base.with_suffix(".fail.tmp")
+        tmp.write_text(json.dumps({"reason": str(e)}))
+        os.replace(tmp, base.with_suffix(".fail"))
+        return spec, False, time.perf_counter() - t0
+    tmp = base.with_suffix(".tmp.npz")
+    np.savez(tmp, __meta__=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **frames)
+    os.replace(tmp, base.with_suffix(".npz"))
+    return spec, True, time.perf_counter() - t0
+
+
+def _status(work: Path, spec: EpisodeSpec) -> bool | None:
+    base = work / _shard_name(spec)
+    if base.with_suffix(".npz").exists():
+        return True
+    if base.with_suffix(".fail").exists():
+        return False
+    return None
+
+
+def _progress(total: int, enabled: bool) -> Any:
     if not enabled:
-        return iterable
+        return None
     try:
         from tqdm.auto import tqdm
     except ImportError:  # pragma: no cover
-        return iterable
-    return tqdm(iterable, total=total, desc=desc, leave=False)
+        return None
+    return tqdm(total=total, desc="demonstrations", unit="episode")
+
+
+def _plan_digest(specs: list[EpisodeSpec], config: GeneratorConfig) -> str:
+    text = json.dumps([asdict(s) for s in specs]) + repr(config)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def generate_dataset(
     root: str | Path,
     specs: list[EpisodeSpec] | None = None,
-    config: GeneratorConfig = GeneratorConfig(),
+    config: GeneratorConfig | None = None,
     *,
+    workers: int = 2,
     progress: bool = True,
+    keep_work: bool = False,
 ) -> Path:
-    """Generate simulated grasp episodes and write them as a LeRobotDataset v3.0.
+    """Record the demonstrations of ``specs`` and write them as a LeRobotDataset v3.0.
 
-    Needs ``mujoco`` and a headless OpenGL (EGL or OSMesa, chosen by zerotouch; picked
-    right before the first render when unset).
+    Each planned episode is one ``(split, condition)`` slot: the slots of a
+    ``(split, condition, stream)`` group get the group's first successful
+    configurations in index order (planned indices first, then the following
+    ones), so a configuration without a successful closure is replaced by the next
+    one -- the same episodes whatever the number of workers.
+
+    Resumable: every episode is first stored as a shard in ``<root>.partial/``; a
+    killed run started again with the same arguments keeps the shards it has and
+    records only the missing ones. The LeRobot folder is written at the end (into
+    the work folder, then renamed to ``root``) and the work folder removed.
 
     Args:
         root: output folder (must be empty or absent).
-        specs: episodes to record (default :func:`episode_specs`); they are written
-            in split order so ``info.json`` ``splits`` are contiguous ranges.
+        specs: the plan (default :func:`episode_specs`: 187 / 31 / 46 episodes,
+            seed 0); written in split order, so ``info.json`` ``splits`` are
+            contiguous ranges.
         config: generator settings.
-        progress: show a progress bar.
+        workers: processes (1 = in this process; bounded by 64).
+        progress: show a tqdm progress bar.
+        keep_work: keep the shards after writing.
 
     Returns:
-        The dataset root.
+        The dataset root. ``meta/zerotouch_generator.json`` records the counts,
+        the skipped configurations and the wall time of the (last) run.
+
+    Raises:
+        ValueError: bad arguments, a non-empty ``root``, or a work folder of a
+            different plan.
+        NoDemonstrationError: a condition found no successful closure in
+            1000 configurations.
     """
+    t0 = time.perf_counter()
+    config = config or GeneratorConfig()
     specs = episode_specs() if specs is None else list(specs)
-    order = sorted(range(len(specs)), key=lambda i: SPLITS.index(specs[i].split) if specs[i].split in SPLITS else len(SPLITS))
-    specs = [specs[i] for i in order]
-    writer = LeRobotWriter(root, features(config.image_size, (config.pad.gh, config.pad.gw)), fps=config.fps, robot_type="zerotouch_sim_parallel_gripper")
+    if not specs:
+        raise ValueError("specs: expected at least one episode, found none")
+    if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= 64:
+        raise ValueError(f"workers: expected an integer in [1, 64], found {workers!r}")
+    for s in specs:
+        if s.split not in SPLITS:
+            raise ValueError(f"specs: expected splits from {list(SPLITS)}, found {s.split!r}")
+    specs = sorted(specs, key=lambda s: SPLITS.index(s.split))  # stable
+    root = Path(root)
+    if root.exists() and any(root.iterdir()):
+        raise ValueError(f"root: expected an empty or missing folder, found {root} with files")
+    work = root.parent / (root.name + ".partial")
+    work.mkdir(parents=True, exist_ok=True)
+    digest = _plan_digest(specs, config)
+    plan_file = work / "plan.sha256"
+    if plan_file.exists() and plan_file.read_text().strip() != digest:
+        raise ValueError(f"root: {work} holds the shards of a different plan; remove it or use the same arguments")
+    plan_file.write_text(digest)
+
+    groups: dict[tuple[str, str, int], list[int]] = {}
+    for s in specs:
+        groups.setdefault((s.split, s.condition, s.seed), []).append(s.index)
+    candidates = {g: sorted(set(ix)) for g, ix in groups.items()}
+
+    def chosen(g: tuple[str, str, int]) -> tuple[list[int], int, int]:
+        """(first successful indices, failures among them, next index to try) of a group."""
+        need = len(groups[g])
+        ok: list[int] = []
+        fails = 0
+        for i in candidates[g]:
+            st = _status(work, EpisodeSpec(*g[:2], i, g[2]))
+            if st is None:
+                return ok, fails, -1  # not all known yet
+            if st:
+                ok.append(i)
+                if len(ok) == need:
+                    return ok, fails, -2
+            else:
+                fails += 1
+        return ok, fails, max(candidates[g]) + 1
+
+    bar = _progress(len(specs), progress)
+    done = 0
+    skipped = 0
+    pool: cf.Executor | None = None
+    if workers > 1:
+        pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+    try:
+        while True:
+            todo = [EpisodeSpec(*g[:2], i, g[2]) for g in groups for i in candidates[g] if _status(work, EpisodeSpec(*g[:2], i, g[2])) is None]
+            if bar is not None:
+                have = sum(min(len(groups[g]), sum(_status(work, EpisodeSpec(*g[:2], i, g[2])) is True for i in candidates[g])) for g in groups)
+                bar.update(have - done)
+                done = have
+            if todo:
+                jobs = [(s, config, str(work)) for s in todo]
+                results: Iterable[tuple[EpisodeSpec, bool, float]] = pool.map(_job, jobs) if pool is not None else map(_job, jobs)
+                for _, ok, _ in results:
+                    if bar is not None:
+                        if ok:
+                            bar.update(1)
+                            done += 1
+                        else:
+                            skipped += 1
+                            bar.set_postfix(skipped=skipped)
+                continue
+            short = False
+            for g in groups:
+                ok, _, nxt = chosen(g)
+                if nxt >= 0 and len(ok) < len(groups[g]):
+                    short = True
+                    if len(candidates[g]) >= _MAX_CANDIDATES:
+                        raise NoDemonstrationError(f"{g[0]}/{g[1]}: no successful closure in {len(candidates[g])} configurations")
+                    missing = len(groups[g]) - len(ok)
+                    candidates[g] += list(range(nxt, nxt + missing))
+            if not short:
+                break
+    finally:
+        if pool is not None:
+            pool.shutdown()
+        if bar is not None:
+            bar.close()
+
+    # assemble in plan order: slot j of a group gets the group's j-th successful configuration
+    selected = {g: chosen(g) for g in groups}
+    slot: dict[tuple[str, str, int], int] = {}
+    out_dir = work / "lerobot"
+    if out_dir.exists():
+        shutil.rmtree(out_dir)
+    writer = LeRobotWriter(out_dir, features(config.image_size, (config.pad.gh, config.pad.gw)), fps=config.fps, robot_type="zerotouch_sim_parallel_gripper")
     ranges: dict[str, list[int]] = {}
-    for i, spec in enumerate(_progress(specs, len(specs), "simulating episodes", progress)):
-        frames, meta = record_episode(spec, config)
-        meta["spec"] = repr(asdict(spec))
+    for k, s in enumerate(specs):
+        g = (s.split, s.condition, s.seed)
+        j = slot.get(g, 0)
+        slot[g] = j + 1
+        index = selected[g][0][j]
+        with np.load(work / (_shard_name(EpisodeSpec(s.split, s.condition, index, s.seed)) + ".npz")) as z:
+            meta = json.loads(bytes(z["__meta__"]).decode())
+            frames = {name: z[name] for name in z.files if name != "__meta__"}
         writer.add_episode(frames, task=f"grasp the {meta['appearance']} and lift it 5 cm", meta=meta)
-        r = ranges.setdefault(spec.split, [i, i + 1])
-        r[1] = i + 1
-    return writer.finalize(splits={k: (v[0], v[1]) for k, v in ranges.items()})
+        r = ranges.setdefault(s.split, [k, k + 1])
+        r[1] = k + 1
+    writer.finalize(splits={name: (v[0], v[1]) for name, v in ranges.items()})
+    skipped_total = {f"{g[0]}/{g[1]}": sel[1] for g, sel in selected.items() if sel[1]}
+    record = {
+        "episodes": {name: v[1] - v[0] for name, v in ranges.items()},
+        "skipped_configurations": skipped_total,
+        "record_every": config.record_every,
+        "control_hz": float(config.protocol.control_hz),
+        "image_size": config.image_size,
+        "workers": workers,
+        "wall_time_s": round(time.perf_counter() - t0, 1),
+    }
+    (out_dir / "meta" / GENERATOR_RECORD).write_text(json.dumps(record, indent=1))
+    if root.exists():
+        root.rmdir()
+    root.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(out_dir, root)
+    if not keep_work:
+        shutil.rmtree(work)
+    return root

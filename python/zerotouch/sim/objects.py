@@ -2,7 +2,8 @@
 
 An :class:`ObjectSpec` fixes everything the physics needs to know about one object:
 geometry, mass, friction, contact compliance and a fragility limit. The catalogue
-(:data:`CATALOG`) holds the objects used by the benchmark conditions; ``"bottle"``
+(:data:`CATALOG`) holds the objects used by the benchmark conditions and the
+training-only objects of the dataset generator (:data:`TRAINING_OBJECTS`); ``"bottle"``
 and ``"bottle_filled"`` look identical (same geometry and colour, same
 ``appearance``) and differ only in their hidden content mass.
 """
@@ -173,7 +174,127 @@ CAN = ObjectSpec(
 )
 """A coffee can (unseen object), standing upright: thin tin wall that dents."""
 
-CATALOG: dict[str, ObjectSpec] = {o.name: o for o in (BOX, BOTTLE, BOTTLE_FILLED, CAN)}
+# Training-only objects of the dataset generator (zerotouch.datasets.generator):
+# variety in size, shape, mass, friction, fragility and colour, so that a learned
+# model does not see only the benchmark's two seen objects. None of them is the can
+# or the bottle (the benchmark's unseen object and its off-centre/filled shifts).
+
+BOX_SMALL = ObjectSpec(
+    name="box_small",
+    shape="box",
+    size=(0.022, 0.018, 0.040),
+    mass=0.12,
+    friction=0.70,
+    solref=(0.005, 1.0),
+    compression_limit=30.0,
+    appearance="small box",
+    rgba=(0.25, 0.45, 0.85, 1.0),
+)
+"""A small light box (spice box)."""
+
+BOX_HEAVY = ObjectSpec(
+    name="box_heavy",
+    shape="box",
+    size=(0.034, 0.030, 0.045),
+    mass=0.50,
+    friction=0.55,
+    solref=(0.005, 1.0),
+    compression_limit=60.0,
+    appearance="heavy box",
+    rgba=(0.45, 0.45, 0.48, 1.0),
+)
+"""A heavy sturdy box (a boxed tool)."""
+
+CARTON = ObjectSpec(
+    name="carton",
+    shape="box",
+    size=(0.032, 0.033, 0.060),
+    mass=0.38,
+    friction=0.45,
+    solref=(0.007, 1.0),
+    compression_limit=30.0,
+    appearance="carton",
+    rgba=(0.92, 0.92, 0.88, 1.0),
+)
+"""A juice carton, full: soft wall, fairly heavy."""
+
+SOAP = ObjectSpec(
+    name="soap",
+    shape="box",
+    size=(0.036, 0.022, 0.032),
+    mass=0.14,
+    friction=0.32,
+    solref=(0.004, 1.0),
+    compression_limit=35.0,
+    appearance="soap bar",
+    rgba=(0.55, 0.85, 0.55, 1.0),
+)
+"""A slippery bar of soap."""
+
+JAR = ObjectSpec(
+    name="jar",
+    shape="cylinder",
+    size=(0.030, 0.045),
+    mass=0.30,
+    friction=0.50,
+    solref=(0.004, 1.0),
+    compression_limit=40.0,
+    lying=False,
+    appearance="jar",
+    rgba=(0.30, 0.65, 0.60, 1.0),
+)
+"""A small glass jar, standing upright."""
+
+CUP = ObjectSpec(
+    name="cup",
+    shape="cylinder",
+    size=(0.040, 0.050),
+    mass=0.12,
+    friction=0.55,
+    solref=(0.009, 1.0),
+    compression_limit=14.0,
+    lying=False,
+    appearance="cup",
+    rgba=(0.95, 0.85, 0.35, 1.0),
+)
+"""A paper cup, standing upright: soft and fragile."""
+
+TUBE = ObjectSpec(
+    name="tube",
+    shape="cylinder",
+    size=(0.024, 0.080),
+    mass=0.10,
+    friction=0.60,
+    solref=(0.007, 1.0),
+    compression_limit=14.0,
+    lying=True,
+    appearance="tube",
+    rgba=(0.85, 0.35, 0.30, 1.0),
+)
+"""A thin plastic tube lying on its side (a sunscreen tube)."""
+
+FLASK = ObjectSpec(
+    name="flask",
+    shape="cylinder",
+    size=(0.036, 0.090),
+    mass=0.45,
+    friction=0.45,
+    solref=(0.005, 1.0),
+    compression_limit=32.0,
+    lying=True,
+    appearance="flask",
+    rgba=(0.35, 0.40, 0.75, 1.0),
+)
+"""A heavy metal flask lying on its side."""
+
+TRAINING_OBJECTS = ("box_small", "box_heavy", "carton", "soap", "jar", "cup", "tube", "flask")
+"""The catalogue objects only the dataset generator uses (never a benchmark
+condition's object)."""
+
+CATALOG: dict[str, ObjectSpec] = {
+    o.name: o
+    for o in (BOX, BOTTLE, BOTTLE_FILLED, CAN, BOX_SMALL, BOX_HEAVY, CARTON, SOAP, JAR, CUP, TUBE, FLASK)
+}
 """Every catalogue object by name."""
 
 

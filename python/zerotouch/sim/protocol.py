@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 import time
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -147,6 +148,44 @@ PAPER_CONDITIONS = ("unseen_object", "unseen_grasp", "content_shift")
 SEEN_CONDITIONS = ("seen_box", "seen_bottle")
 """Conditions on the objects the force methods were calibrated on."""
 
+_ROUND = math.radians(15.0)  # yaw jitter of standing (round) cylinders, as for the can
+
+TRAINING_CONDITIONS: dict[str, Condition] = {
+    c.name: c
+    for c in (
+        CONDITIONS["seen_box"],
+        CONDITIONS["seen_bottle"],
+        Condition("seen_box_small", "Seen object (small box)", "box_small"),
+        Condition("seen_box_heavy", "Seen object (heavy box)", "box_heavy"),
+        Condition(
+            "seen_box_heavy_offcentre",
+            "Seen object (heavy box, off-centre)",
+            "box_heavy",
+            offset_range=(0.012, 0.026),
+        ),
+        Condition("seen_carton", "Seen object (carton)", "carton"),
+        Condition("seen_soap", "Seen object (soap)", "soap"),
+        Condition("seen_jar", "Seen object (jar)", "jar", yaw_range=_ROUND),
+        Condition("seen_cup", "Seen object (cup)", "cup", yaw_range=_ROUND),
+        Condition("seen_tube", "Seen object (tube, centred)", "tube", offset_range=(0.0, 0.01)),
+        Condition(
+            "seen_tube_offcentre", "Seen object (tube, off-centre)", "tube", offset_range=(0.025, 0.055)
+        ),
+        Condition("seen_flask", "Seen object (flask, centred)", "flask", offset_range=(0.0, 0.01)),
+        Condition(
+            "seen_flask_offcentre",
+            "Seen object (flask, off-centre)",
+            "flask",
+            offset_range=(0.03, 0.06),
+        ),
+    )
+}
+"""Conditions of the training data (:mod:`zerotouch.datasets.generator`): the two
+seen benchmark conditions plus the training-only objects
+(:data:`zerotouch.sim.objects.TRAINING_OBJECTS`), with centred and off-centre
+grasps. None uses the can, the filled bottle or an off-centre bottle grasp. Their
+keys are accepted by :func:`make_trial`."""
+
 
 @dataclass(frozen=True)
 class TrialConfig:
@@ -219,10 +258,11 @@ def _condition(condition: str | Condition) -> Condition:
     if isinstance(condition, Condition):
         return condition
     try:
-        return CONDITIONS[condition]
+        return CONDITIONS[condition] if condition in CONDITIONS else TRAINING_CONDITIONS[condition]
     except KeyError:
         raise ValueError(
-            f"condition: expected one of {sorted(CONDITIONS)}, found {condition!r}"
+            f"condition: expected one of {sorted(set(CONDITIONS) | set(TRAINING_CONDITIONS))}, "
+            f"found {condition!r}"
         ) from None
 
 
@@ -291,6 +331,7 @@ def run_trial(
     record: bool = True,
     early_stop: bool = True,
     strict_slip: float | None = None,
+    on_tick: Callable[[GraspEnv, dict[str, Any], float, str], None] | None = None,
 ) -> TrialResult:
     """Run one trial of ``method`` on ``trial``.
 
@@ -304,6 +345,11 @@ def run_trial(
         early_stop: end the trial as soon as it has failed (damage, drop, slip).
         strict_slip: a slip tolerance replacing ``spec.slip_tolerance`` (used by
             the reference search's "no observable slip" criterion).
+        on_tick: ``on_tick(env, obs, command, phase)``, called after every
+            control tick with the environment, the observation after the tick,
+            the command that was applied and the tick's phase (a recorder: the
+            dataset generator renders and stores demonstrations with it). It must
+            not change the simulation.
 
     Returns:
         The :class:`TrialResult`.
@@ -351,6 +397,8 @@ def run_trial(
         fz_hat, fstar_hat = method.last_estimates()
         obs = env.step(cmd)
         tick += 1
+        if on_tick is not None:
+            on_tick(env, obs, cmd, phase)
         if rel0 is not None:
             slip = float(np.linalg.norm(env.object_in_gripper() - rel0))
         if record:

@@ -16,12 +16,15 @@ the force relaxation after closure). "Without observable slip" uses the stricter
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from zerotouch.sim.methods import ZeroTouchClosure, FixedForceEstimator
 from zerotouch.sim.protocol import ProtocolSpec, TrialConfig, TrialResult, run_trial
+from zerotouch.sim.scene import GraspEnv
 
 
 @dataclass(frozen=True)
@@ -107,8 +110,7 @@ def find_reference(
     results: dict[float, TrialResult] = {}
 
     def attempt(target: float) -> TrialResult:
-        method = ZeroTouchClosure(FixedForceEstimator(target), name="reference", step=search.step)
-        r = run_trial(trial, method, spec=spec, strict_slip=search.demo_slip)
+        r = _demo_trial(trial, target, spec, search)
         tried.append((target, r.outcome))
         results[target] = r
         return r
@@ -140,3 +142,59 @@ def find_reference(
     demo = results[success]
     fstar, reason = label_demo(demo)
     return Reference(fstar, reason, success, tried, demo)
+
+
+def _demo_trial(
+    trial: TrialConfig,
+    target: float,
+    spec: ProtocolSpec,
+    search: ReferenceSpec,
+    on_tick: Callable[[GraspEnv, dict[str, Any], float, str], None] | None = None,
+) -> TrialResult:
+    """One attempt of the search: close with the true force to ``target``."""
+    method = ZeroTouchClosure(FixedForceEstimator(target), name="reference", step=search.step)
+    return run_trial(trial, method, spec=spec, strict_slip=search.demo_slip, on_tick=on_tick)
+
+
+def replay_demo(
+    trial: TrialConfig,
+    reference: Reference,
+    on_tick: Callable[[GraspEnv, dict[str, Any], float, str], None],
+    *,
+    spec: ProtocolSpec | None = None,
+    search: ReferenceSpec | None = None,
+) -> TrialResult:
+    """Re-run the successful demonstration of ``reference`` with a per-tick hook.
+
+    The simulation is deterministic, so the replay is the demonstration itself
+    (checked: same outcome and the same force trace, tick for tick). The dataset
+    generator renders the wrist camera only here, not in the search's attempts.
+
+    Args:
+        trial: the configuration ``reference`` was searched for.
+        reference: the result of :func:`find_reference` (with a demonstration).
+        on_tick: ``on_tick(env, obs, command, phase)`` (see
+            :func:`zerotouch.sim.protocol.run_trial`).
+        spec: the protocol parameters of the search.
+        search: the search parameters of the search.
+
+    Returns:
+        The replayed :class:`TrialResult` (with trace).
+
+    Raises:
+        ValueError: ``reference`` has no demonstration.
+        RuntimeError: the replay differs from the demonstration.
+    """
+    spec = spec or ProtocolSpec()
+    search = search or ReferenceSpec()
+    if reference.demo is None or not math.isfinite(reference.demo_target):
+        raise ValueError(f"reference: expected a successful demonstration, found {reference.reason!r}")
+    r = _demo_trial(trial, reference.demo_target, spec, search, on_tick)
+    assert r.trace is not None and reference.demo.trace is not None
+    if r.outcome != reference.demo.outcome or not np.array_equal(r.trace["fz"], reference.demo.trace["fz"]):
+        raise RuntimeError(
+            f"replay of {trial.condition}/{trial.index}: expected the demonstration "
+            f"({reference.demo.outcome}, {reference.demo.ticks} ticks), "
+            f"found {r.outcome} after {r.ticks} ticks"
+        )
+    return r
