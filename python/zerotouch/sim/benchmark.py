@@ -256,6 +256,7 @@ class _Job:
     search: ReferenceSpec
     record: bool
     seed: int
+    model: str | None = None
 
 
 @dataclass
@@ -275,6 +276,7 @@ def _run_job(job: _Job) -> _JobResult:
             estimator=job.estimator,
             seed=job.seed,
             step=job.search.step,
+            model=job.model,
         )
         out.trials.append(
             run_trial(job.trial, method, spec=job.spec, fstar_ref=out.reference, record=job.record)
@@ -330,6 +332,7 @@ def run_grasp_benchmark(
     out: str | os.PathLike[str] | None = None,
     spec: ProtocolSpec | None = None,
     search: ReferenceSpec | None = None,
+    model: str | os.PathLike[str] | None = None,
 ) -> BenchmarkResult:
     """Run the closed-loop grasp benchmark.
 
@@ -353,6 +356,9 @@ def run_grasp_benchmark(
             ``trials.jsonl`` as it finishes.
         spec: protocol parameters.
         search: reference-search parameters.
+        model: the model folder of the ``learned`` method (default: the bundled
+            one, ``zerotouch.data.bundled_model_dir()``); each process loads it
+            once.
 
     Returns:
         The :class:`BenchmarkResult`.
@@ -362,6 +368,8 @@ def run_grasp_benchmark(
             ``methods``, ``trials < 1``, or the ``estimator`` method without an
             estimator; :class:`zerotouch.InvalidInputError` (a ``ValueError``)
             when ``out`` is not a writable directory.
+        FileNotFoundError: ``learned`` without a model folder (none given and
+            none bundled) or with an incomplete one.
     """
     t0 = time.perf_counter()
     spec = spec or ProtocolSpec()
@@ -384,6 +392,13 @@ def run_grasp_benchmark(
             raise ValueError(f"methods: expected names from {list(METHOD_NAMES)}, found {m!r}")
     if "estimator" in methods and estimator is None:
         raise ValueError("estimator: expected a callable for method 'estimator', found None")
+    model_dir: str | None = None
+    if "learned" in methods:
+        from zerotouch.sim.estimator import default_model_dir
+        from zerotouch.sim.methods import _learned_model
+
+        model_dir = str(default_model_dir() if model is None else Path(model))
+        _learned_model(model_dir)  # fails now, not in a worker, on a bad folder
     log = TrialLog(out) if out is not None else None  # checks the folder before any simulation
     if fixed_force is None:
         fixed_force = calibrate_fixed_force(spec=spec, search=search)[0] if "fixed_force" in methods else -4.0
@@ -395,7 +410,7 @@ def run_grasp_benchmark(
         workers = 1
 
     jobs = [
-        _Job(make_trial(c, i, seed=seed), tuple(methods), float(fixed_force), estimator, spec, search, record, seed)
+        _Job(make_trial(c, i, seed=seed), tuple(methods), float(fixed_force), estimator, spec, search, record, seed, model_dir)
         for c in conditions
         for i in range(trials)
     ]

@@ -52,14 +52,20 @@ def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--methods",
         default=None,
-        help=f"comma-separated methods (default {_DEFAULT_METHODS}; "
-        "--sim robosuite: binary,fixed_force,oracle, also estimated)",
+        help=f"comma-separated methods (default {_DEFAULT_METHODS}; also learned "
+        "(a model folder, --model); --sim robosuite: binary,fixed_force,oracle, also estimated)",
     )
     p.add_argument(
         "--fixed-force",
         type=float,
         default=None,
         help="target of fixed_force in N (negative); default: calibrated on the seen objects",
+    )
+    p.add_argument(
+        "--model",
+        default=None,
+        help="model folder of the learned method (encoder/ + decoder.safetensors; "
+        "default: the bundled model)",
     )
     p.add_argument("--workers", type=int, default=None, help="processes (default 2; --sim robosuite: 1)")
     p.add_argument("--out", default=None, help="directory for table.md, trials.json (+ traces)")
@@ -114,8 +120,9 @@ def _run(args: argparse.Namespace) -> int:
             record=args.record,
             progress=not args.no_progress,
             out=args.out,
+            model=args.model,
         )
-    except ValueError as e:
+    except (ValueError, FileNotFoundError) as e:
         return _fail(str(e))
     print(result.table_markdown(outcomes=True))
     print(f"{len(result.trials)} trials in {result.wall_time:.1f} s (seed {result.seed})")

@@ -174,6 +174,10 @@ class ZeroTouchClosure:
         closing: the controller's ``closing`` mode: ``"measured"`` steps from
             the measured position, ``"command"`` from the previous command
             (position-servo grippers; holds the last command on a stop).
+        estimate_while_holding: call the estimator after the controller has
+            stopped (holding or fault). ``False`` reuses the last estimates
+            there: without a slip margin the controller does not use them, so
+            the commands are the same and a costly model is not run.
     """
 
     estimator: Estimator
@@ -183,6 +187,7 @@ class ZeroTouchClosure:
     confirm_frames: int = 1
     timeout_steps: int | None = 250
     closing: str = "measured"
+    estimate_while_holding: bool = True
     _ctrl: Any = field(default=None, init=False, repr=False)
     _open: float = field(default=0.0, init=False, repr=False)
     _last: tuple[float, float] = field(default=(math.nan, math.nan), init=False, repr=False)
@@ -206,8 +211,9 @@ class ZeroTouchClosure:
 
     def command(self, obs: dict[str, Any]) -> float:
         """See :class:`ClosureMethod`."""
-        fz_hat, fstar_hat = self.estimator(obs)
-        self._last = (float(fz_hat), float(fstar_hat))
+        if self.estimate_while_holding or self._ctrl.state not in ("holding", "fault"):
+            fz_hat, fstar_hat = self.estimator(obs)
+            self._last = (float(fz_hat), float(fstar_hat))
         cmd = float(self._ctrl.step(self._last[0], self._last[1], float(obs["gripper"])))
         if self._ctrl.state == "approach" or not math.isfinite(cmd):
             return self._open if self._ctrl.state == "approach" else float(obs["gripper"])
@@ -347,9 +353,11 @@ class NoisyEstimator:
         return float(obs["fz"]) + self._b + self._e, float(obs["fstar_ref"]) + self._d
 
 
-METHOD_NAMES = ("binary", "fixed_force", "oracle", "estimated", "estimator")
+METHOD_NAMES = ("binary", "fixed_force", "oracle", "estimated", "estimator", "learned")
 """Method keys: binary closure, fixed force, sensor oracle, paper-level estimates,
-and a user-supplied estimator (only when one is given)."""
+a user-supplied estimator (only when one is given) and a learned model folder
+(``learned``: encoder + decoder in Rust on the wrist image, gripper and gravity
+only; see :mod:`zerotouch.sim.estimator`)."""
 
 METHOD_LABELS = {
     "binary": "Binary closure (VLA-style open/closed)",
@@ -357,6 +365,7 @@ METHOD_LABELS = {
     "oracle": "ZeroTouch rule, sensor oracle (true Fz, reference F*)",
     "estimated": "ZeroTouch rule, paper-level estimate errors",
     "estimator": "ZeroTouch rule, given estimator",
+    "learned": "ZeroTouch rule, learned model (wrist RGB + gripper + gravity)",
 }
 """Row labels of the result table."""
 
@@ -368,6 +377,7 @@ def make_method(
     estimator: Estimator | None = None,
     seed: int = 0,
     step: float = 0.004,
+    model: Any = None,
 ) -> ClosureMethod:
     """Build the closure method called ``name`` (one of :data:`METHOD_NAMES`).
 
@@ -377,6 +387,9 @@ def make_method(
         estimator: the callable for ``estimator`` (required for that method).
         seed: noise seed of ``estimated``.
         step: closing increment per tick of the force-based methods, closure units.
+        model: for ``learned``: a :class:`zerotouch.sim.estimator.ModelEstimator`,
+            or a model folder path (loaded once per process), or None for the
+            bundled model folder.
 
     Returns:
         A fresh :class:`ClosureMethod`.
@@ -398,4 +411,31 @@ def make_method(
         if estimator is None:
             raise ValueError("estimator: expected a callable for method 'estimator', found None")
         return ZeroTouchClosure(estimator, name=name, step=step)
+    if name == "learned":
+        from zerotouch.sim.estimator import ModelEstimator, RestrictedEstimator
+
+        learned = model if isinstance(model, ModelEstimator) else _learned_model(model)
+        # one restricted view (and renderer) per model and process, reused by every trial
+        if id(learned) not in _RESTRICTED or _RESTRICTED[id(learned)].inner is not learned:
+            _RESTRICTED[id(learned)] = RestrictedEstimator(learned, learned.image_size)
+        return ZeroTouchClosure(
+            _RESTRICTED[id(learned)],
+            name=name,
+            step=step,
+            estimate_while_holding=False,
+        )
     raise ValueError(f"method: expected one of {list(METHOD_NAMES)}, found {name!r}")
+
+
+_LEARNED: dict[str, Any] = {}
+_RESTRICTED: dict[int, Any] = {}
+
+
+def _learned_model(path: Any) -> Any:
+    """The model folder at ``path`` (None: the bundled one), loaded once per process."""
+    from zerotouch.sim.estimator import default_model_dir, load_model_dir
+
+    key = str(default_model_dir() if path is None else path)
+    if key not in _LEARNED:
+        _LEARNED[key] = load_model_dir(key, num_threads=1)
+    return _LEARNED[key]
