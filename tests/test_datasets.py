@@ -128,47 +128,6 @@ def test_writer_and_reader_reject_bad_input(tmp_path) -> None:
         load_lerobot(tmp_path / "missing")
 
 
-def test_episode_plan_splits() -> None:
-    from zerotouch.datasets.generator import episode_specs
-
-    specs = episode_specs(4, 3, 3, seed=1)
-    assert [s.split for s in specs] == ["train"] * 4 + ["validation"] * 3 + ["test"] * 3
-    assert {s.object for s in specs if s.split == "train"} == {"box", "bottle"}
-    assert {s.condition for s in specs if s.split == "validation"} == {"held_out_grasp", "object_variation", "color_variation"}
-    assert [s.condition for s in specs if s.split == "test"] == ["unseen_object", "off_center", "load_shift"]
-    assert [s.object for s in specs if s.split == "test"] == ["can", "bottle", "bottle_filled"]
-    assert all(abs(s.offset) >= 0.055 for s in specs if s.condition == "off_center")
-    assert episode_specs(4, 3, 3, seed=1) == specs
-
-
-def test_generated_episode_is_physical() -> None:
-    from zerotouch.datasets.generator import GeneratorConfig, episode_specs, record_episode
-
-    spec = episode_specs(1, 0, 0, seed=3)[0]
-    cfg = GeneratorConfig(image_size=32, settle_frames=6, lift_hold_frames=2)
-    frames, meta = record_episode(spec, cfg)
-    fz = frames["observation.wrench"][:, 2]
-    n = len(fz)
-    assert frames["observation.images.wrist"].shape == (n, 32, 32, 3)
-    assert frames["observation.images.wrist"].std() > 0
-    # approach frames: no contact, flat pad
-    start = meta["closing_start"]
-    assert start > 0 and np.all(fz[:start] == 0) and not frames["observation.tactile.contact"][:start].any()
-    # the closure squeezes to the required force; contact frames press the pad in
-    assert fz.min() <= -meta["required_force"] + 1e-3
-    pressed = fz < -0.5
-    assert pressed.any()
-    assert np.all(frames["observation.tactile.deformation"][pressed, ..., 0].min(axis=(1, 2)) < 0)
-    assert np.all(frames["observation.tactile.contact"][pressed].max(axis=(1, 2)) > 0.1)
-    # gravity is a unit vector in the gripper frame; a top-down grasp sees it along +z
-    np.testing.assert_allclose(np.linalg.norm(frames["observation.gravity"], axis=1), 1.0, rtol=1e-5)
-    assert frames["observation.gravity"][0, 2] > 0.9
-    # the gripper closes monotonically and is held once the force is reached
-    g = frames["observation.state"][:, 0]
-    assert np.all(np.diff(g) >= -1e-6)
-    assert meta["success"] in (True, False) and meta["split"] == "train"
-
-
 def _split_data_file(root, at):
     """Rewrite data/chunk-000/file-000.parquet as two files (the second in chunk-001)."""
     path = root / "data/chunk-000/file-000.parquet"

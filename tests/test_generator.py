@@ -1,0 +1,149 @@
+"""The dataset generator: the benchmark's world, the paper's splits, determinism and resuming."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from zerotouch.datasets import load_lerobot
+from zerotouch.datasets import generator as gen
+from zerotouch.datasets.generator import GeneratorConfig, episode_specs, generate_dataset, record_episode
+from zerotouch.sim.objects import CATALOG, TRAINING_OBJECTS
+from zerotouch.sim.protocol import CONDITIONS, PAPER_CONDITIONS, TRAINING_CONDITIONS, make_trial
+
+SMALL = GeneratorConfig(image_size=16)
+
+
+def test_default_plan_follows_the_paper() -> None:
+    specs = episode_specs()
+    counts = Counter(s.split for s in specs)
+    assert counts == {"train": 187, "validation": 31, "test": 46}
+    assert [s.split for s in specs] == ["train"] * 187 + ["validation"] * 31 + ["test"] * 46
+    test = [s for s in specs if s.split == "test"]
+    assert Counter(s.condition for s in test) == {"unseen_object": 16, "unseen_grasp": 15, "content_shift": 15}
+    # the three shifts never leak into train or validation
+    seen = [s for s in specs if s.split != "test"]
+    assert {s.condition for s in seen} == set(TRAINING_CONDITIONS)
+    assert not {"can", "bottle_filled"} & {s.object for s in seen}
+    offcentre = CONDITIONS["unseen_grasp"].offset_range[0]
+    for s in seen:
+        trial = s.trial()
+        assert trial.obj.name not in ("can", "bottle_filled")
+        if trial.obj.name == "bottle":
+            assert abs(trial.offset) < offcentre
+    # validation configurations are held out: none equals a training one
+    train_keys = {s.trial().key for s in specs if s.split == "train"}
+    assert not train_keys & {s.trial().key for s in specs if s.split == "validation"}
+    # test episodes are the benchmark's conditions, from a stream no small benchmark seed uses
+    stream = gen.split_seed(0, "test")
+    assert {s.seed for s in test} == {stream} and stream > 10_000
+    assert test[0].trial().pose != make_trial("unseen_object", 0, seed=0).pose
+    assert episode_specs(seed=0) == specs and episode_specs(seed=1) != specs
+    # the training objects add variety; none of them is a benchmark condition's object
+    assert len({CATALOG[o].appearance for o in TRAINING_OBJECTS}) == len(TRAINING_OBJECTS)
+    assert not set(TRAINING_OBJECTS) & {c.object for c in CONDITIONS.values()}
+
+
+def test_plan_rejects_bad_counts() -> None:
+    with pytest.raises(ValueError, match="n_train"):
+        episode_specs(-1)
+    with pytest.raises(ValueError, match="train_conditions"):
+        episode_specs(2, 1, 1, train_conditions=["unseen_object"])
+    with pytest.raises(ValueError, match="record_every"):
+        GeneratorConfig(record_every=3)  # 50 Hz / 3 is not a whole frame rate
+
+
+def test_episode_is_the_reference_demonstration() -> None:
+    spec = episode_specs(1, 0, 0, seed=3)[0]
+    frames, meta = record_episode(spec, GeneratorConfig(image_size=32))
+    fz = frames["observation.wrench"][:, 2]
+    n = len(fz)
+    assert frames["observation.images.wrist"].shape == (n, 32, 32, 3)
+    assert frames["observation.images.wrist"].std() > 0
+    # the protocol: 50 Hz recorded every 2nd tick; approach, closing, settle, lift, 2 s hold
+    assert meta["record_every"] == 2 and meta["start_hold"] - meta["start_lift"] >= 5
+    assert n - meta["start_hold"] >= 2.0 * 25 - 1
+    # approach frames: no contact, flat pad
+    start = meta["closing_start"]
+    assert start > 0 and np.all(fz[:start] == 0) and not frames["observation.tactile.contact"][:start].any()
+    # the search's label and target: the lifted-and-held closure, below the object's limit
+    assert meta["success"] and meta["lifted"] > 0.04
+    assert meta["fstar_ref"] < 0 and meta["demo_target"] < 0 and meta["required_force"] == -meta["demo_target"]
+    assert meta["peak_compression"] <= meta["compression_limit"]
+    hold = fz[meta["start_hold"]:]
+    assert abs(float(np.median(hold)) - meta["fstar_ref"]) < 0.25 * abs(meta["fstar_ref"])
+    pressed = fz < -0.5
+    assert pressed.any()
+    assert np.all(frames["observation.tactile.deformation"][pressed, ..., 0].min(axis=(1, 2)) < 0)
+    assert np.all(frames["observation.tactile.contact"][pressed].max(axis=(1, 2)) > 0.1)
+    # gravity is a unit vector in the gripper frame; a top-down grasp sees it along +z
+    np.testing.assert_allclose(np.linalg.norm(frames["observation.gravity"], axis=1), 1.0, rtol=1e-5)
+    assert frames["observation.gravity"][0, 2] > 0.9
+    # the state is [closure, gravity]; the gripper closes monotonically and holds
+    np.testing.assert_array_equal(frames["observation.state"][:, 1:], frames["observation.gravity"])
+    g = frames["observation.state"][:, 0]
+    assert np.all(np.diff(g) >= -1e-6)
+    assert np.ptp(g[meta["start_settle"]:]) < 1e-6
+    assert meta["split"] == "train" and meta["condition"] == spec.condition and meta["object"] == spec.object
+
+
+def test_generation_is_deterministic_and_resumable(tmp_path, monkeypatch) -> None:
+    specs = episode_specs(2, 1, 1, seed=5)
+    a = generate_dataset(tmp_path / "a", specs, SMALL, workers=2, progress=False)
+    # a run killed after one episode, then started again: it records only the rest
+    calls: list[str] = []
+    real = gen.record_episode
+
+    def dies_after_one(spec, config=None):
+        if calls:
+            raise KeyboardInterrupt
+        calls.append(spec.condition)
+        return real(spec, config)
+
+    monkeypatch.setattr(gen, "record_episode", dies_after_one)
+    with pytest.raises(KeyboardInterrupt):
+        generate_dataset(tmp_path / "b", specs, SMALL, workers=1, progress=False)
+    assert (tmp_path / "b.partial").is_dir() and not (tmp_path / "b").exists()
+
+    def counts(spec, config=None):
+        calls.append(spec.condition)
+        return real(spec, config)
+
+    monkeypatch.setattr(gen, "record_episode", counts)
+    b = generate_dataset(tmp_path / "b", specs, SMALL, workers=1, progress=False)
+    assert len(calls) == len(specs)  # one before the kill, the other three after
+    assert not (tmp_path / "b.partial").exists()
+    da, db = load_lerobot(a), load_lerobot(b)
+    np.testing.assert_array_equal(da.wrench, db.wrench)
+    np.testing.assert_array_equal(da.images(), db.images())
+    np.testing.assert_array_equal(da.episode_index, db.episode_index)
+    ea = da.episodes
+    assert list(ea["split"]) == ["train", "train", "validation", "test"]
+    assert list(ea["condition"])[-1] == "unseen_object" and bool(ea["success"].all())
+    record = json.loads((a / "meta" / gen.GENERATOR_RECORD).read_text())
+    assert record["episodes"] == {"train": 2, "validation": 1, "test": 1} and record["record_every"] == 2
+    # a different plan does not reuse another plan's shards
+    (tmp_path / "c.partial").mkdir()
+    (tmp_path / "c.partial" / "plan.sha256").write_text("0" * 64)
+    with pytest.raises(ValueError, match="different plan"):
+        generate_dataset(tmp_path / "c", specs, SMALL, workers=1, progress=False)
+
+
+def test_a_failed_search_is_replaced_by_the_next_configuration(tmp_path, monkeypatch) -> None:
+    specs = episode_specs(2, 0, 0, seed=5, train_conditions=["seen_box_small"])
+    real = gen.record_episode
+
+    def first_fails(spec, config=None):
+        if spec.index == 0:
+            raise gen.NoDemonstrationError("no_successful_closure")
+        return real(spec, config)
+
+    monkeypatch.setattr(gen, "record_episode", first_fails)
+    root = generate_dataset(tmp_path / "d", specs, SMALL, workers=1, progress=False)
+    ep = load_lerobot(root).episodes
+    assert list(ep["trial_index"]) == [1, 2]
+    record = json.loads((root / "meta" / gen.GENERATOR_RECORD).read_text())
+    assert record["skipped_configurations"] == {"train/seen_box_small": 1}
