@@ -147,3 +147,13 @@ def test_a_failed_search_is_replaced_by_the_next_configuration(tmp_path, monkeyp
     assert list(ep["trial_index"]) == [1, 2]
     record = json.loads((root / "meta" / gen.GENERATOR_RECORD).read_text())
     assert record["skipped_configurations"] == {"train/seen_box_small": 1}
+
+
+def test_generate_cli(tmp_path) -> None:
+    from zerotouch.cli import main
+
+    assert main(["generate", "--out", str(tmp_path / "g"), "--train", "1", "--validation", "0", "--test", "0",
+                 "--image-size", "16", "--no-progress"]) == 0
+    ds = load_lerobot(tmp_path / "g")
+    assert ds.fps == 25 and list(ds.episodes["split"]) == ["train"]
+    assert main(["generate", "--out", str(tmp_path / "h"), "--record-every", "3", "--no-progress"]) == 2

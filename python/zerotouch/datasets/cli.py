@@ -1,4 +1,5 @@
-"""The ``zerotouch train`` and ``zerotouch evaluate`` subcommands (any LeRobot dataset)."""
+"""The ``zerotouch train`` and ``zerotouch evaluate`` subcommands (any LeRobot dataset) and
+``zerotouch generate`` (the simulated dataset)."""
 
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ def _load_kwargs(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def add_subcommands(subparsers: Any) -> None:
-    """Register ``train`` and ``evaluate`` on an argparse ``subparsers`` object."""
+    """Register ``train``, ``evaluate`` and ``generate`` on an argparse ``subparsers`` object."""
     t = subparsers.add_parser("train", help="train a decoder on a LeRobot v3.0 dataset",
                               description="Train a ZeroTouch decoder (the paper's losses, F* labels from the "
                               "dataset's force and success columns, episode splits) and export its checkpoint.")
@@ -45,6 +46,20 @@ def add_subcommands(subparsers: Any) -> None:
     e.add_argument("--resamples", type=int, default=2000, help="bootstrap resamples (default 2000)")
     _mapping(e)
     e.set_defaults(func=_evaluate)
+    g = subparsers.add_parser("generate", help="record simulated grasp demonstrations as a LeRobot v3.0 dataset",
+                              description="Record the reference-F* demonstrations of the grasp benchmark's world "
+                              "(zerotouch.datasets.generator): train/validation on the training objects, test on "
+                              "the benchmark's three shifts. Resumable: run the same command again after a kill.")
+    g.add_argument("--out", required=True, help="dataset folder (empty or absent)")
+    g.add_argument("--train", type=int, default=187, help="training episodes (default %(default)s)")
+    g.add_argument("--validation", type=int, default=31, help="validation episodes (default %(default)s)")
+    g.add_argument("--test", type=int, default=46, help="test episodes (default %(default)s)")
+    g.add_argument("--seed", type=int, default=0, help="dataset seed (default %(default)s)")
+    g.add_argument("--workers", type=int, default=2, help="processes (default %(default)s)")
+    g.add_argument("--image-size", type=int, default=64, help="wrist image side, pixels (default %(default)s)")
+    g.add_argument("--record-every", type=int, default=2, help="record every k-th 50 Hz tick (default %(default)s)")
+    g.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    g.set_defaults(func=_generate)
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -77,4 +92,20 @@ def _evaluate(args: argparse.Namespace) -> int:
     print(r.table.to_markdown())
     if r.markdown is not None:
         print(f"\ntable: {r.markdown}")
+    return 0
+
+
+def _generate(args: argparse.Namespace) -> int:
+    import sys
+
+    from zerotouch.datasets.generator import GeneratorConfig, episode_specs, generate_dataset
+
+    try:
+        specs = episode_specs(args.train, args.validation, args.test, seed=args.seed)
+        config = GeneratorConfig(image_size=args.image_size, record_every=args.record_every)
+        root = generate_dataset(args.out, specs, config, workers=args.workers, progress=not args.no_progress)
+    except ValueError as e:
+        print(f"zerotouch generate: error: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {root} ({len(specs)} episodes)")
     return 0
