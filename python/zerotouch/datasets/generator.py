@@ -186,6 +186,17 @@ class GeneratorConfig:
         """Recorded frames per second."""
         return int(round(float(self.protocol.control_hz) / self.record_every))
 
+    @property
+    def close_step(self) -> float:
+        """Closure advance of a demonstration per recorded frame while closing
+        (the search's per-tick step times ``record_every``)."""
+        return float(self.search.step) * self.record_every
+
+    @property
+    def open_margin(self) -> float:
+        """Pre-grasp pad gap beyond the object's width, m (the protocol's)."""
+        return float(self.protocol.preopen_margin)
+
 
 STATE_NAMES = ["gripper_closure", *GRAVITY_NAMES]
 ENV_STATE = "observation.environment_state"
