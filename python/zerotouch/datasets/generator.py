@@ -445,7 +445,8 @@ def _job(args: tuple[EpisodeSpec, GeneratorConfig, str]) -> tuple[EpisodeSpec, b
         os.replace(tmp, base.with_suffix(".fail"))
         return spec, False, time.perf_counter() - t0
     tmp = base.with_suffix(".tmp.npz")
-    np.savez(tmp, __meta__=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **frames)
+    arrays: dict[str, Any] = {"__meta__": np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **frames}
+    np.savez(tmp, **arrays)
     os.replace(tmp, base.with_suffix(".npz"))
     return spec, True, time.perf_counter() - t0
 
@@ -576,9 +577,9 @@ def generate_dataset(
             if todo:
                 jobs = [(s, config, str(work)) for s in todo]
                 results: Iterable[tuple[EpisodeSpec, bool, float]] = pool.map(_job, jobs) if pool is not None else map(_job, jobs)
-                for _, ok, _ in results:
+                for _, recorded, _ in results:
                     if bar is not None:
-                        if ok:
+                        if recorded:
                             bar.update(1)
                             done += 1
                         else:
@@ -587,12 +588,12 @@ def generate_dataset(
                 continue
             short = False
             for g in groups:
-                ok, _, nxt = chosen(g)
-                if nxt >= 0 and len(ok) < len(groups[g]):
+                good, _, nxt = chosen(g)
+                if nxt >= 0 and len(good) < len(groups[g]):
                     short = True
                     if len(candidates[g]) >= _MAX_CANDIDATES:
                         raise NoDemonstrationError(f"{g[0]}/{g[1]}: no successful closure in {len(candidates[g])} configurations")
-                    missing = len(groups[g]) - len(ok)
+                    missing = len(groups[g]) - len(good)
                     candidates[g] += list(range(nxt, nxt + missing))
             if not short:
                 break

@@ -1,7 +1,8 @@
 """Closed-loop grasp benchmark in MuJoCo (needs the ``sim`` extra: ``mujoco``).
 
 - :mod:`zerotouch.sim.objects` -- :class:`ObjectSpec` and the object catalogue
-  (box, bottle, water-filled bottle, can).
+  (box, bottle, water-filled bottle, can, and the training-only objects of the
+  dataset generator).
 - :mod:`zerotouch.sim.scene` -- the MJCF scene and :class:`GraspEnv`: a parallel
   two-finger gripper on a movable base with compliant force-sensing pads, a wrist
   camera, gravity in the gripper frame.
@@ -10,8 +11,10 @@
 - :mod:`zerotouch.sim.methods` -- closure methods (binary, fixed force, the
   ZeroTouch rule with oracle, noisy or user-supplied estimates).
 - :mod:`zerotouch.sim.reference` -- the reference-F* search (data collection).
-- :mod:`zerotouch.sim.estimator` -- :class:`DecoderEstimator`, the learned
-  estimator (wrist camera -> frozen encoder -> Rust decoder).
+- :mod:`zerotouch.sim.estimator` -- :class:`DecoderEstimator` (wrist camera ->
+  frozen encoder -> Rust decoder) and the ``learned`` method's
+  :class:`ModelEstimator` behind :class:`RestrictedEstimator`, which only passes a
+  :class:`RobotObservation` (wrist image, gripper, gravity).
 - :mod:`zerotouch.sim.benchmark` -- :func:`run_grasp_benchmark` and
   :class:`BenchmarkResult`.
 
@@ -26,6 +29,7 @@ from typing import Any
 
 _EXPORTS = {
     "CATALOG": "objects",
+    "TRAINING_OBJECTS": "objects",
     "ObjectSpec": "objects",
     "get_object": "objects",
     "SCENE_CAMERA": "scene",
@@ -39,6 +43,7 @@ _EXPORTS = {
     "scene_xml": "scene",
     "CONDITIONS": "protocol",
     "PAPER_CONDITIONS": "protocol",
+    "TRAINING_CONDITIONS": "protocol",
     "Condition": "protocol",
     "ProtocolSpec": "protocol",
     "TrialConfig": "protocol",
@@ -55,7 +60,13 @@ _EXPORTS = {
     "Reference": "reference",
     "ReferenceSpec": "reference",
     "find_reference": "reference",
+    "replay_demo": "reference",
     "DecoderEstimator": "estimator",
+    "ModelEstimator": "estimator",
+    "PrivilegedFieldError": "estimator",
+    "RestrictedEstimator": "estimator",
+    "RobotObservation": "estimator",
+    "load_model_dir": "estimator",
     "make_renderer": "scene",
     "BenchmarkResult": "benchmark",
     "calibrate_fixed_force": "benchmark",

@@ -158,6 +158,8 @@ class RobotObservation:
     """
 
     __slots__ = ("_values", "_render")
+    _values: dict[str, Any]
+    _render: Any
 
     def __init__(self, values: dict[str, Any], render: Any) -> None:
         object.__setattr__(self, "_values", values)
@@ -187,7 +189,8 @@ class RobotObservation:
 
     def wrist_rgb(self) -> NDArray[np.uint8]:
         """The wrist-camera image now, ``(S, S, 3)`` uint8 (S = the model's image size)."""
-        return self._render()  # type: ignore[no-any-return]
+        image: NDArray[np.uint8] = self._render()
+        return image
 
 
 class RestrictedEstimator:
