@@ -89,7 +89,8 @@ def test_bad_preprocessing_sizes(encoder: zerotouch.VisualEncoder, kwargs: dict,
 
 def test_bad_load_arguments(folder: pathlib.Path) -> None:
     for kwargs, name in [
-        (dict(precision="bf16"), "precision"),
+        (dict(precision="fp16"), "precision"),
+        (dict(precision=16), "precision"),
         (dict(interpolation="bilinear"), "interpolation"),
         (dict(num_threads=0), "num_threads"),
         (dict(num_threads=-1), "num_threads"),

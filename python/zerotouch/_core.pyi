@@ -248,7 +248,7 @@ class EncoderOutput:
 
 @final
 class VisualEncoder:
-    """The DINOv2 ViT visual encoder (Rust inference, fp32)."""
+    """The DINOv2 ViT visual encoder (Rust inference, fp32 or bf16)."""
 
     @staticmethod
     def load(
@@ -270,6 +270,10 @@ class VisualEncoder:
     def interpolation(self) -> str: ...
     @property
     def num_threads(self) -> int: ...
+    @property
+    def kernel(self) -> str: ...
+    @property
+    def precision(self) -> str: ...
     @overload
     def encode_pixels(
         self, pixel_values: npt.ArrayLike, *, return_cls: Literal[False] = False
@@ -322,6 +326,7 @@ class ZeroTouch:
         num_threads: int | None = None,
         shortest_edge: int | None = ...,
         crop_size: int | tuple[int, int] | None = ...,
+        precision: str = "fp32",
     ) -> ZeroTouch: ...
     @property
     def encoder(self) -> VisualEncoder: ...

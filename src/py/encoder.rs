@@ -11,9 +11,10 @@ use pyo3::types::PyDict;
 use super::convert::{contiguous, detach, f32_array, i64_array, thread_count};
 use super::decoder::{PyContactDecoder, PyPrediction};
 use crate::error::Error;
+use crate::kernels::Precision;
 use crate::vision::{Encoded, Layout, PosInterpolation, Preprocess, VisualEncoder};
 
-/// The DINOv2 ViT visual encoder (Rust inference, fp32).
+/// The DINOv2 ViT visual encoder (Rust inference, fp32 or bf16).
 ///
 /// Load a transformers ``Dinov2Model`` folder or a timm state dict with
 /// :meth:`VisualEncoder.load`; :meth:`encode` takes uint8 RGB images and does
@@ -231,6 +232,19 @@ fn preprocess_of(shortest_edge: EdgeArg, crop: CropArg) -> Preprocess {
     }
 }
 
+/// `precision`: ``"fp32"`` (also for None/absent) or ``"bf16"``.
+fn parse_precision(precision: Option<&Bound<'_, PyAny>>) -> PyResult<Precision> {
+    let Some(p) = precision.filter(|p| !p.is_none()) else {
+        return Ok(Precision::Fp32);
+    };
+    let expected = "\"fp32\" or \"bf16\"";
+    let name: String = p
+        .extract()
+        .map_err(|_| Error::invalid("precision", expected, super::convert::type_name(p)))?;
+    Ok(Precision::parse(&name)
+        .ok_or_else(|| Error::invalid("precision", expected, format!("{name:?}")))?)
+}
+
 impl PyVisualEncoder {
     fn encode_images(
         &self,
@@ -259,7 +273,11 @@ impl PyVisualEncoder {
     ///         ``model.safetensors`` file (``config.json`` beside it), or a timm
     ///         ``vit_*_patch14_dinov2`` state dict saved as safetensors.
     ///     num_threads: threads used per call (default: all cores).
-    ///     precision: ``"fp32"`` (the only precision so far).
+    ///     precision: ``"fp32"`` (default) or ``"bf16"``: bf16 weights and
+    ///         activations in the matrix products (fp32 accumulation, softmax,
+    ///         LayerNorm and residual stream), on AMX tiles or AVX512-BF16,
+    ///         whichever the CPU has; without bf16 support it falls back to
+    ///         fp32 with a warning. :attr:`kernel` names the path in use.
     ///     interpolation: position-embedding interpolation for grids other than
     ///         the trained one: ``"transformers"`` (transformers >= 4.45,
     ///         the default) or ``"torch_hub"`` (the facebookresearch/dinov2
@@ -272,17 +290,18 @@ impl PyVisualEncoder {
     ///     InvalidInputError: a bad ``num_threads``, ``precision`` or
     ///         ``interpolation``.
     #[staticmethod]
-    #[pyo3(signature = (path, *, num_threads = None, precision = "fp32", interpolation = "transformers"))]
+    #[pyo3(
+        signature = (path, *, num_threads = None, precision = None, interpolation = "transformers"),
+        text_signature = "(path, *, num_threads=None, precision='fp32', interpolation='transformers')"
+    )]
     fn load(
         py: Python<'_>,
         path: PathBuf,
         num_threads: Option<&Bound<'_, PyAny>>,
-        precision: &str,
+        precision: Option<&Bound<'_, PyAny>>,
         interpolation: &str,
     ) -> PyResult<Self> {
-        if precision != "fp32" {
-            return Err(Error::invalid("precision", "\"fp32\"", format!("{precision:?}")).into());
-        }
+        let precision = parse_precision(precision)?;
         let mode = match interpolation {
             "transformers" => PosInterpolation::Transformers,
             "torch_hub" => PosInterpolation::TorchHub,
@@ -296,8 +315,30 @@ impl PyVisualEncoder {
             }
         };
         let threads = thread_count(num_threads)?;
-        let inner = detach(py, || VisualEncoder::load(&path, threads))?.with_interpolation(mode);
+        let inner = detach(py, || VisualEncoder::load_with(&path, threads, precision))?
+            .with_interpolation(mode);
+        if inner.fell_back() {
+            PyErr::warn(
+                py,
+                &py.get_type::<pyo3::exceptions::PyRuntimeWarning>(),
+                c"precision=\"bf16\": this CPU has no AVX512-BF16 or AMX-BF16; the encoder runs in fp32",
+                1,
+            )?;
+        }
         Ok(PyVisualEncoder { inner })
+    }
+
+    /// The matrix-product kernel in use: ``"amx-bf16"``, ``"avx512-bf16"``,
+    /// ``"fp32-avx512"`` or ``"fp32-faer"``.
+    #[getter]
+    fn kernel(&self) -> &'static str {
+        self.inner.kernel().as_str()
+    }
+
+    /// The precision of the matrix products: ``"fp32"`` or ``"bf16"``.
+    #[getter]
+    fn precision(&self) -> &'static str {
+        self.inner.precision().as_str()
     }
 
     /// The architecture (hidden_size, num_hidden_layers, num_attention_heads,
@@ -461,14 +502,15 @@ impl PyVisualEncoder {
         let c = self.inner.config();
         format!(
             "VisualEncoder(hidden_size={}, num_hidden_layers={}, num_attention_heads={}, \
-             patch_size={}, layout='{}', interpolation='{}', num_threads={})",
+             patch_size={}, layout='{}', interpolation='{}', num_threads={}, kernel='{}')",
             c.hidden_size,
             c.num_layers,
             c.num_heads,
             c.patch_size,
             self.layout(),
             self.interpolation(),
-            self.inner.num_threads()
+            self.inner.num_threads(),
+            self.kernel()
         )
     }
 }
@@ -535,8 +577,14 @@ impl PyZeroTouch {
     ///     decoder_path: as in :meth:`ContactDecoder.load`.
     ///     num_threads: threads of each model (default: all cores).
     ///     shortest_edge, crop_size: the image preprocessing.
+    ///     precision: ``"fp32"`` (default) or ``"bf16"``, for both models (as
+    ///         in :meth:`VisualEncoder.load` and :meth:`ContactDecoder.load`).
     #[staticmethod]
-    #[pyo3(signature = (encoder_path, decoder_path, *, num_threads = None, shortest_edge = DEFAULT_EDGE, crop_size = DEFAULT_CROP))]
+    #[pyo3(
+        signature = (encoder_path, decoder_path, *, num_threads = None, shortest_edge = DEFAULT_EDGE, crop_size = DEFAULT_CROP, precision = None),
+        text_signature = "(encoder_path, decoder_path, *, num_threads=None, shortest_edge=256, crop_size=224, precision='fp32')"
+    )]
+    #[allow(clippy::too_many_arguments)]
     fn load(
         py: Python<'_>,
         encoder_path: PathBuf,
@@ -544,11 +592,16 @@ impl PyZeroTouch {
         num_threads: Option<&Bound<'_, PyAny>>,
         shortest_edge: EdgeArg,
         crop_size: CropArg,
+        precision: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
-        let encoder = PyVisualEncoder::load(py, encoder_path, num_threads, "fp32", "transformers")?;
+        let name = parse_precision(precision)?.as_str();
+        let name = pyo3::types::PyString::new(py, name).into_any();
+        let encoder =
+            PyVisualEncoder::load(py, encoder_path, num_threads, Some(&name), "transformers")?;
         let cls = py.get_type::<PyContactDecoder>();
         let kwargs = PyDict::new(py);
         kwargs.set_item("num_threads", num_threads)?;
+        kwargs.set_item("precision", &name)?;
         let decoder = cls
             .call_method("load", (decoder_path,), Some(&kwargs))?
             .cast_into::<PyContactDecoder>()?

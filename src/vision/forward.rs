@@ -6,41 +6,94 @@
 //! tokens = LN(x)
 //! ```
 //!
+//! Every linear map (the patch embedding as a product over im2col patches, the
+//! fused q/k/v, the output projection, fc1, fc2) runs on one
+//! [`crate::kernels`] GEMM path with its weight packed once at load time (fp32,
+//! or bf16 with fp32 accumulation). LayerNorm, GELU, softmax and the residual
+//! stream stay in fp32.
+//!
+//! The samples of a batch are stacked: the `B * T` token rows of a group of
+//! samples form one matrix, cut into one contiguous range of rows per thread.
 //! The layer scales λ are folded into the rows of the output projection and of
-//! `fc2` at load time, so each residual branch is one GEMM accumulating into `x`.
-//! Apart from attention every step is row-local: one sample's rows are split over
-//! the threads, with one join before and one after attention in each block.
+//! `fc2` at load time, and the residual add is the accumulating store of those
+//! GEMMs, so each block is two parallel passes:
+//!
+//! 1. attention, per (sample, range of query rows), on the kernels' fused
+//!    attention (query blocks, no full score matrix);
+//! 2. per thread, in sub-blocks of [`SUB`] rows that stay in cache: `x += proj
+//!    attn`, LN2, fc1, GELU, `x += fc2 h`, then the next block's LN1 and q/k/v.
 
 use rayon::prelude::*;
 
 use super::config::VitConfig;
 use super::weights::{Layout, Tensors};
 use crate::error::Result;
-use crate::model::layers::{attention_rows, gelu_inplace, LayerNorm, Linear, Strided};
+use crate::kernels::{self, AttnInput, KernelPath, PackedWeight};
+use crate::model::layers::{gelu_inplace, LayerNorm};
+
+/// Rows per sub-block of the row-local pass (its MLP hidden rows stay in L2).
+const SUB: usize = 128;
+
+/// `y = x W^T + b` with `W` packed for one kernel path.
+pub struct Dense {
+    w: PackedWeight,
+    b: Vec<f32>,
+}
+
+impl Dense {
+    /// Pack a PyTorch weight `[outputs, inputs]` (row-major) with its bias.
+    fn new(
+        kernel: KernelPath,
+        weight: &[f32],
+        bias: Vec<f32>,
+        outputs: usize,
+        inputs: usize,
+    ) -> Dense {
+        Dense {
+            w: PackedWeight::from_weight(weight, outputs, inputs, kernel),
+            b: bias,
+        }
+    }
+
+    /// `out = x W^T + b`, or `out += x W^T + b` when `accumulate`, for `rows` rows.
+    fn forward(&self, x: &[f32], rows: usize, out: &mut [f32], accumulate: bool) {
+        let (k, n) = (self.w.inputs(), self.w.outputs());
+        kernels::linear(
+            &x[..rows * k],
+            rows,
+            &self.w,
+            &self.b,
+            &mut out[..rows * n],
+            accumulate,
+        );
+    }
+}
 
 /// One pre-norm transformer block.
 pub struct Block {
     norm1: LayerNorm,
     /// Fused q, k, v (D -> 3D).
-    qkv: Linear,
+    qkv: Dense,
     /// Output projection with λ1 folded in.
-    proj: Linear,
+    proj: Dense,
     norm2: LayerNorm,
-    fc1: Linear,
+    fc1: Dense,
     /// Second MLP layer with λ2 folded in.
-    fc2: Linear,
+    fc2: Dense,
 }
 
 /// The loaded ViT.
 pub struct Vit {
     pub config: VitConfig,
     /// Patch convolution as a linear map over flattened (c, ky, kx) patches.
-    patch: Linear,
+    patch: Dense,
     cls: Vec<f32>,
     /// Position embedding of the training grid, (1 + g*g) x D.
     pub pos: Vec<f32>,
     blocks: Vec<Block>,
     norm: LayerNorm,
+    /// The kernel every product runs on.
+    kernel: KernelPath,
 }
 
 /// Fold a per-output scale into a PyTorch `[out, in]` weight and its bias.
@@ -53,8 +106,9 @@ fn fold_scale(weight: &mut [f32], bias: &mut [f32], scale: &[f32]) {
 }
 
 impl Vit {
-    /// Read every tensor of `config`'s architecture from `t` (in its layout).
-    pub fn load(t: &Tensors<'_>, config: VitConfig) -> Result<Vit> {
+    /// Read every tensor of `config`'s architecture from `t` (in its layout)
+    /// and pack the weights for `kernel` (panics when the CPU lacks it).
+    pub fn load(t: &Tensors<'_>, config: VitConfig, kernel: KernelPath) -> Result<Vit> {
         let c = &config;
         let (d, p, ch, m, g) = (
             c.hidden_size,
@@ -95,7 +149,7 @@ impl Vit {
         let pos = t.get(pos_name, &[1, 1 + g * g, d])?;
         let patch_w = t.get(&format!("{patch_name}.weight"), &[d, ch, p, p])?;
         let patch_b = t.get(&format!("{patch_name}.bias"), &[d])?;
-        let patch = Linear::new(&patch_w, patch_b, d, ch * p * p);
+        let patch = Dense::new(kernel, &patch_w, patch_b, d, ch * p * p);
         if hf && t.contains("embeddings.mask_token") {
             // Used only for masked pre-training; shape-checked, then ignored.
             t.get("embeddings.mask_token", &[1, d])?;
@@ -111,7 +165,7 @@ impl Vit {
                     w.extend(w2);
                     b.extend(b2);
                 }
-                let qkv = Linear::new(&w, b, 3 * d, d);
+                let qkv = Dense::new(kernel, &w, b, 3 * d, d);
                 let (mut pw, mut pb) =
                     linear(&format!("{pre}.attention.output.dense"), d, d, true)?;
                 let ls1 = t.get(&format!("{pre}.layer_scale1.lambda1"), &[d])?;
@@ -123,10 +177,10 @@ impl Vit {
                 Block {
                     norm1: ln(&format!("{pre}.norm1"))?,
                     qkv,
-                    proj: Linear::new(&pw, pb, d, d),
+                    proj: Dense::new(kernel, &pw, pb, d, d),
                     norm2: ln(&format!("{pre}.norm2"))?,
-                    fc1: Linear::new(&f1w, f1b, m, d),
-                    fc2: Linear::new(&f2w, f2b, d, m),
+                    fc1: Dense::new(kernel, &f1w, f1b, m, d),
+                    fc2: Dense::new(kernel, &f2w, f2b, d, m),
                 }
             } else {
                 let pre = format!("blocks.{i}");
@@ -140,11 +194,11 @@ impl Vit {
                 fold_scale(&mut f2w, &mut f2b, &ls2);
                 Block {
                     norm1: ln(&format!("{pre}.norm1"))?,
-                    qkv: Linear::new(&w, b, 3 * d, d),
-                    proj: Linear::new(&pw, pb, d, d),
+                    qkv: Dense::new(kernel, &w, b, 3 * d, d),
+                    proj: Dense::new(kernel, &pw, pb, d, d),
                     norm2: ln(&format!("{pre}.norm2"))?,
-                    fc1: Linear::new(&f1w, f1b, m, d),
-                    fc2: Linear::new(&f2w, f2b, d, m),
+                    fc1: Dense::new(kernel, &f1w, f1b, m, d),
+                    fc2: Dense::new(kernel, &f2w, f2b, d, m),
                 }
             };
             blocks.push(block);
@@ -157,26 +211,26 @@ impl Vit {
             pos,
             blocks,
             norm,
+            kernel,
         })
     }
 }
 
-/// Per-thread scratch for a block of rows.
+/// Scratch of one thread's range of rows.
 #[derive(Default)]
-pub struct RowScratch {
+struct PartScratch {
     ln: Vec<f32>,
-    attn: Vec<f32>,
-    scores: Vec<f32>,
     hidden: Vec<f32>,
+    patches: Vec<f32>,
 }
 
-/// Scratch for one sample's forward pass (buffers only grow).
+/// Scratch for one group's forward pass (buffers only grow).
 #[derive(Default)]
 pub struct Workspace {
     x: Vec<f32>,
     qkv: Vec<f32>,
-    patches: Vec<f32>,
-    rows: Vec<RowScratch>,
+    attn: Vec<f32>,
+    parts: Vec<PartScratch>,
 }
 
 fn sized(buf: &mut Vec<f32>, len: usize) -> &mut [f32] {
@@ -186,143 +240,247 @@ fn sized(buf: &mut Vec<f32>, len: usize) -> &mut [f32] {
     &mut buf[..len]
 }
 
-/// Split `0..t` into `parts` contiguous ranges of near-equal size.
-fn row_split(t: usize, parts: usize) -> usize {
-    t.div_ceil(parts.max(1))
+/// Rows per thread for `m` rows over `threads` threads: near-equal, rounded
+/// up to a multiple of 32 (the AMX row block) when every thread still gets work.
+fn part_rows(m: usize, threads: usize) -> usize {
+    let threads = threads.max(1);
+    let even = m.div_ceil(threads);
+    let rounded = even.div_ceil(32) * 32;
+    if rounded * (threads - 1) < m {
+        rounded
+    } else {
+        even
+    }
 }
 
-/// One sample's pixels, its grid and the position embedding for that grid.
-pub struct Sample<'a> {
-    /// (C, H, W) row-major pixel values.
+/// A group of samples: pixels, grid and the position embedding for that grid.
+pub struct Batch<'a> {
+    /// (B, C, H, W) row-major pixel values.
     pub pixels: &'a [f32],
+    pub batch: usize,
     pub height: usize,
     pub width: usize,
     /// (1 + gh*gw) x D position embedding for the grid.
     pub pos: &'a [f32],
 }
 
+/// One attention work item: the query rows `q0..q1` of sample `s`.
+struct AttnItem<'a> {
+    s: usize,
+    q0: usize,
+    out: &'a mut [f32],
+}
+
 impl Vit {
-    /// The forward pass of one sample with its rows split over `threads` threads
-    /// (of the current rayon pool; 1 = sequential). Writes the final-LayerNorm
-    /// patch tokens (N x D) into `tokens` and, if given, the CLS token into `cls`.
+    /// The kernel path the products run on.
+    pub fn kernel(&self) -> KernelPath {
+        self.kernel
+    }
+
+    /// The forward pass of a group of samples, on `threads` threads of the
+    /// current rayon pool (1 = sequential). Writes the final-LayerNorm patch
+    /// tokens (B x N x D) into `tokens` and, if given, the CLS tokens (B x D)
+    /// into `cls`.
     pub fn forward(
         &self,
-        s: &Sample<'_>,
+        s: &Batch<'_>,
         threads: usize,
         ws: &mut Workspace,
         tokens: &mut [f32],
         cls: Option<&mut [f32]>,
     ) {
         let c = &self.config;
-        let (d, p, ch) = (c.hidden_size, c.patch_size, c.num_channels);
+        let (d, p) = (c.hidden_size, c.patch_size);
         let (gh, gw) = (s.height / p, s.width / p);
         let n = gh * gw;
         let t = n + 1;
-        let k = ch * p * p;
-        let chunk = row_split(t, threads);
-        let parts = t.div_ceil(chunk);
-        if ws.rows.len() < parts {
-            ws.rows.resize_with(parts, RowScratch::default);
+        let b = s.batch;
+        let m = b * t;
+        let chunk = part_rows(m, threads);
+        let parts = m.div_ceil(chunk);
+        if ws.parts.len() < parts {
+            ws.parts.resize_with(parts, PartScratch::default);
         }
-        let x = sized(&mut ws.x, t * d);
-        let qkv = sized(&mut ws.qkv, t * 3 * d);
-        let patches = sized(&mut ws.patches, n * k);
-        let rows = &mut ws.rows[..parts];
+        let x = sized(&mut ws.x, m * d);
+        let qkv = sized(&mut ws.qkv, m * 3 * d);
+        let attn = sized(&mut ws.attn, m * d);
+        let scratch = &mut ws.parts[..parts];
 
-        // Patch embedding: im2col, one GEMM, then CLS and position embedding.
-        for (i, patch) in patches.chunks_exact_mut(k).enumerate() {
-            let (py, px) = (i / gw, i % gw);
-            for cc in 0..ch {
-                for ky in 0..p {
-                    let src = cc * s.height * s.width + (py * p + ky) * s.width + px * p;
-                    let dst = cc * p * p + ky * p;
-                    patch[dst..dst + p].copy_from_slice(&s.pixels[src..src + p]);
-                }
-            }
-        }
-        x[..d].copy_from_slice(&self.cls);
-        let pchunk = row_split(n, threads);
-        let patches = &*patches;
-        run_rows(
+        // Embedding, then block 0's LN1 and q/k/v, row-local.
+        run_parts(
             threads,
-            x[d..].chunks_mut(pchunk * d).enumerate(),
-            |(i, out)| {
-                let rows = out.len() / d;
-                let start = i * pchunk;
-                self.patch
-                    .forward(&patches[start * k..(start + rows) * k], rows, out, false);
+            x.chunks_mut(chunk * d)
+                .zip(qkv.chunks_mut(chunk * 3 * d))
+                .zip(scratch.iter_mut())
+                .enumerate(),
+            |(i, ((xr, qr), sc))| {
+                let r0 = i * chunk;
+                self.embed(s, r0, xr, sc);
+                if let Some(first) = self.blocks.first() {
+                    first.norm_qkv(xr, qr, sc);
+                }
             },
         );
-        x.iter_mut().zip(s.pos).for_each(|(v, p)| *v += p);
 
-        for block in &self.blocks {
-            // LN1 and the fused q, k, v projection, row-local.
-            run_rows(
+        let heads = c.num_heads;
+        // Query rows per attention item: whole samples when they spread evenly
+        // over the threads, else each sample cut into `threads` ranges.
+        let q_rows = if b.is_multiple_of(threads) {
+            t
+        } else {
+            t.div_ceil(threads)
+        };
+        for (bi, block) in self.blocks.iter().enumerate() {
+            let next = self.blocks.get(bi + 1);
+            let qkv_all = &*qkv;
+            let mut items = Vec::with_capacity(b * t.div_ceil(q_rows));
+            let mut rest = &mut attn[..];
+            for si in 0..b {
+                for q0 in (0..t).step_by(q_rows) {
+                    let rows = q_rows.min(t - q0);
+                    let (head, tail) = rest.split_at_mut(rows * d);
+                    items.push(AttnItem {
+                        s: si,
+                        q0,
+                        out: head,
+                    });
+                    rest = tail;
+                }
+            }
+            run_parts(threads, items.into_iter(), |item| {
+                let base = item.s * t * 3 * d;
+                let rows = item.out.len() / d;
+                let at = |col: usize, row: usize| AttnInput {
+                    data: &qkv_all[base + row * 3 * d + col..],
+                    stride: 3 * d,
+                };
+                kernels::attention(
+                    self.kernel,
+                    at(0, item.q0),
+                    at(d, 0),
+                    at(2 * d, 0),
+                    rows,
+                    t,
+                    heads,
+                    d,
+                    item.out,
+                    None,
+                );
+            });
+            let attn = &*attn;
+            run_parts(
                 threads,
-                x.chunks(chunk * d)
+                x.chunks_mut(chunk * d)
                     .zip(qkv.chunks_mut(chunk * 3 * d))
-                    .zip(rows.iter_mut()),
-                |((xr, qr), sc)| {
-                    let r = xr.len() / d;
-                    let ln = sized(&mut sc.ln, r * d);
-                    block.norm1.forward(xr, ln);
-                    block.qkv.forward(ln, r, qr, false);
-                },
-            );
-            // Attention over all keys for this thread's queries, then the MLP.
-            let qkv = &*qkv;
-            let heads = c.num_heads;
-            run_rows(
-                threads,
-                x.chunks_mut(chunk * d).zip(rows.iter_mut()).enumerate(),
-                |(i, (xr, sc))| {
-                    let r = xr.len() / d;
-                    let attn = sized(&mut sc.attn, r * d);
-                    let scores = sized(&mut sc.scores, r * t);
-                    attention_rows(
-                        Strided {
-                            data: qkv,
-                            stride: 3 * d,
-                        },
-                        Strided {
-                            data: &qkv[d..],
-                            stride: 3 * d,
-                        },
-                        Strided {
-                            data: &qkv[2 * d..],
-                            stride: 3 * d,
-                        },
-                        i * chunk,
-                        r,
-                        t,
-                        heads,
-                        attn,
-                        scores,
-                        None,
-                    );
-                    block.proj.forward(attn, r, xr, true);
-                    let ln = sized(&mut sc.ln, r * d);
-                    block.norm2.forward(xr, ln);
-                    let hidden = sized(&mut sc.hidden, r * c.mlp_hidden);
-                    block.fc1.forward(ln, r, hidden, false);
-                    gelu_inplace(hidden);
-                    block.fc2.forward(hidden, r, xr, true);
+                    .zip(scratch.iter_mut())
+                    .enumerate(),
+                |(i, ((xr, qr), sc))| {
+                    let r0 = i * chunk;
+                    let rows = xr.len() / d;
+                    block.mlp(&attn[r0 * d..(r0 + rows) * d], xr, sc, c.mlp_hidden);
+                    if let Some(next) = next {
+                        next.norm_qkv(xr, qr, sc);
+                    }
                 },
             );
         }
-        for (src, dst) in x[d..].chunks_exact(d).zip(tokens.chunks_exact_mut(d)) {
-            dst.copy_from_slice(src);
-            self.norm.forward_inplace(dst);
-        }
+
+        // Final LayerNorm: patch tokens and CLS per sample.
+        let x = &*x;
+        let mut outs: Vec<(usize, &mut [f32])> = tokens.chunks_mut(n * d).enumerate().collect();
+        run_parts(threads, outs.iter_mut(), |(si, out)| {
+            let rows = &x[(*si * t + 1) * d..(*si + 1) * t * d];
+            for (src, dst) in rows.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
+                dst.copy_from_slice(src);
+                self.norm.forward_inplace(dst);
+            }
+        });
         if let Some(cls) = cls {
-            cls.copy_from_slice(&x[..d]);
-            self.norm.forward_inplace(cls);
+            for (si, dst) in cls.chunks_exact_mut(d).enumerate() {
+                dst.copy_from_slice(&x[si * t * d..si * t * d + d]);
+                self.norm.forward_inplace(dst);
+            }
+        }
+    }
+
+    /// The embedded rows `r0 .. r0 + xr.len() / d` of the stacked token matrix:
+    /// CLS or a patch (im2col, one product per run of patches), plus position.
+    fn embed(&self, s: &Batch<'_>, r0: usize, xr: &mut [f32], sc: &mut PartScratch) {
+        let c = &self.config;
+        let (d, p, ch) = (c.hidden_size, c.patch_size, c.num_channels);
+        let gw = s.width / p;
+        let t = (s.height / p) * gw + 1;
+        let k = ch * p * p;
+        let per = ch * s.height * s.width;
+        let r1 = r0 + xr.len() / d;
+        let mut r = r0;
+        while r < r1 {
+            let (si, ti) = (r / t, r % t);
+            let local = r - r0;
+            if ti == 0 {
+                let row = &mut xr[local * d..(local + 1) * d];
+                row.iter_mut()
+                    .zip(&self.cls)
+                    .zip(&s.pos[..d])
+                    .for_each(|((v, c), p)| *v = c + p);
+                r += 1;
+                continue;
+            }
+            let end = r1.min((si + 1) * t).min(r + SUB);
+            let rows = end - r;
+            let pixels = &s.pixels[si * per..(si + 1) * per];
+            let patches = sized(&mut sc.patches, rows * k);
+            for (j, patch) in patches.chunks_exact_mut(k).enumerate() {
+                let i = ti - 1 + j;
+                let (py, px) = (i / gw, i % gw);
+                for cc in 0..ch {
+                    for ky in 0..p {
+                        let src = cc * s.height * s.width + (py * p + ky) * s.width + px * p;
+                        let dst = cc * p * p + ky * p;
+                        patch[dst..dst + p].copy_from_slice(&pixels[src..src + p]);
+                    }
+                }
+            }
+            let out = &mut xr[local * d..(local + rows) * d];
+            self.patch.forward(patches, rows, out, false);
+            out.iter_mut()
+                .zip(&s.pos[ti * d..(ti + rows) * d])
+                .for_each(|(v, p)| *v += p);
+            r = end;
+        }
+    }
+}
+
+impl Block {
+    /// `qkv = (LN1 x) Wqkv^T + b` for the rows of `x`, in sub-blocks.
+    fn norm_qkv(&self, x: &[f32], qkv: &mut [f32], sc: &mut PartScratch) {
+        let d = self.norm1.weight.len();
+        for (xs, qs) in x.chunks(SUB * d).zip(qkv.chunks_mut(SUB * 3 * d)) {
+            let rows = xs.len() / d;
+            let ln = sized(&mut sc.ln, rows * d);
+            self.norm1.forward(xs, ln);
+            self.qkv.forward(ln, rows, qs, false);
+        }
+    }
+
+    /// `x += proj attn`, then `x += fc2 GELU(fc1 LN2 x)`, in sub-blocks.
+    fn mlp(&self, attn: &[f32], x: &mut [f32], sc: &mut PartScratch, hidden: usize) {
+        let d = self.norm1.weight.len();
+        for (xs, a) in x.chunks_mut(SUB * d).zip(attn.chunks(SUB * d)) {
+            let rows = xs.len() / d;
+            self.proj.forward(a, rows, xs, true);
+            let ln = sized(&mut sc.ln, rows * d);
+            self.norm2.forward(xs, ln);
+            let h = sized(&mut sc.hidden, rows * hidden);
+            self.fc1.forward(ln, rows, h, false);
+            gelu_inplace(h);
+            self.fc2.forward(h, rows, xs, true);
         }
     }
 }
 
 /// Run `f` on every item, on the current rayon pool when `threads > 1`.
-fn run_rows<I, F>(threads: usize, items: I, f: F)
+fn run_parts<I, F>(threads: usize, items: I, f: F)
 where
     I: Iterator + Send,
     I::Item: Send,

@@ -26,12 +26,13 @@ use ndarray::{Array2, Array3, Array4, ArrayView4};
 use rayon::prelude::*;
 
 pub use config::VitConfig;
-use forward::{Sample, Vit, Workspace};
+use forward::{Batch, Vit, Workspace};
 pub use interp::PosInterpolation;
 pub use preprocess::Preprocess;
 pub use weights::Layout;
 
 use crate::error::{Error, Result};
+use crate::kernels::{KernelPath, Precision};
 use crate::model::checkpoint::read_file;
 
 /// Largest accepted input side in pixels, and largest token count per image.
@@ -39,6 +40,9 @@ pub const MAX_PIXELS_SIDE: usize = 8192;
 pub const MAX_TOKENS: usize = 16384;
 /// Interpolated position embeddings kept per encoder (one per grid size).
 const POS_CACHE: usize = 32;
+/// Token rows stacked into one forward pass (larger batches run in groups of
+/// samples, which bounds the workspace: about 30 MB for ViT-S).
+const GROUP_ROWS: usize = 4096;
 
 /// Patch tokens (B, N, D) and, when asked, the CLS tokens (B, D).
 #[derive(Debug, Clone)]
@@ -50,9 +54,6 @@ pub struct Encoded {
 /// Interpolated position embeddings by grid `(gh, gw)`.
 type PosCache = HashMap<(usize, usize), Arc<Vec<f32>>>;
 
-/// One sample's outputs: its index, patch tokens and optional CLS token.
-type SampleOut<'a> = (usize, &'a mut [f32], Option<&'a mut [f32]>);
-
 /// A loaded encoder: weights, a cache of interpolated position embeddings, a
 /// pool of workspaces and its own thread pool. Safe to share across threads.
 pub struct VisualEncoder {
@@ -63,6 +64,8 @@ pub struct VisualEncoder {
     workspaces: Mutex<Vec<Workspace>>,
     pool: rayon::ThreadPool,
     num_threads: usize,
+    /// What the caller asked for (the kernel may have fallen back to fp32).
+    requested: Precision,
 }
 
 fn default_threads() -> usize {
@@ -86,11 +89,32 @@ fn locate(path: &Path) -> Result<(PathBuf, Option<PathBuf>)> {
     Ok((path.to_path_buf(), config))
 }
 
+/// The kernel for `precision` on this CPU: the AMX or AVX512-BF16 GEMMs for
+/// bf16 (fp32 when the CPU has neither); for fp32 the AVX-512 FMA kernel when
+/// present (ahead of faer on the ViT's shapes), else faer.
+pub fn kernel_for(precision: Precision) -> KernelPath {
+    match KernelPath::select(precision) {
+        (path, false) if path.is_bf16() => path,
+        _ if KernelPath::Fp32Avx512.available() => KernelPath::Fp32Avx512,
+        _ => KernelPath::Fp32Faer,
+    }
+}
+
 impl VisualEncoder {
     /// Load a transformers `Dinov2Model` folder (`config.json` +
     /// `model.safetensors`), that safetensors file (its `config.json` next to
-    /// it), or a timm `vit_*_patch14_dinov2` state dict in safetensors.
+    /// it), or a timm `vit_*_patch14_dinov2` state dict in safetensors; fp32.
     pub fn load(path: &Path, num_threads: Option<usize>) -> Result<VisualEncoder> {
+        Self::load_with(path, num_threads, Precision::Fp32)
+    }
+
+    /// [`VisualEncoder::load`] in `precision` (see [`kernel_for`]; bf16 falls
+    /// back to fp32 on CPUs without bf16, [`VisualEncoder::fell_back`]).
+    pub fn load_with(
+        path: &Path,
+        num_threads: Option<usize>,
+        precision: Precision,
+    ) -> Result<VisualEncoder> {
         let (weights, config) = locate(path)?;
         let bytes = read_file(&weights)?;
         let config_text = match config {
@@ -100,15 +124,34 @@ impl VisualEncoder {
             })?),
             _ => None,
         };
-        Self::from_bytes(&bytes, config_text.as_deref(), num_threads)
+        let mut enc = Self::from_bytes_on(
+            &bytes,
+            config_text.as_deref(),
+            num_threads,
+            kernel_for(precision),
+        )?;
+        enc.requested = precision;
+        Ok(enc)
     }
 
     /// Load from the bytes of a safetensors file and, for the Hugging Face
-    /// layout, the text of its `config.json`.
+    /// layout, the text of its `config.json` (fp32).
     pub fn from_bytes(
         bytes: &[u8],
         config_json: Option<&str>,
         num_threads: Option<usize>,
+    ) -> Result<VisualEncoder> {
+        Self::from_bytes_on(bytes, config_json, num_threads, kernel_for(Precision::Fp32))
+    }
+
+    /// [`VisualEncoder::from_bytes`] with the products on a given kernel path.
+    ///
+    /// Panics when the CPU lacks `kernel` ([`KernelPath::available`]).
+    pub fn from_bytes_on(
+        bytes: &[u8],
+        config_json: Option<&str>,
+        num_threads: Option<usize>,
+        kernel: KernelPath,
     ) -> Result<VisualEncoder> {
         let num_threads = num_threads.unwrap_or_else(default_threads);
         if num_threads == 0 || num_threads > 1024 {
@@ -132,7 +175,7 @@ impl VisualEncoder {
             }
             Layout::Timm => tensors.infer_timm_config(None)?,
         };
-        let vit = Vit::load(&tensors, config)?;
+        let vit = Vit::load(&tensors, config, kernel)?;
         tensors.check_no_unexpected()?;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(num_threads)
@@ -147,7 +190,31 @@ impl VisualEncoder {
             workspaces: Mutex::new(Vec::new()),
             pool,
             num_threads,
+            requested: if kernel.is_bf16() {
+                Precision::Bf16
+            } else {
+                Precision::Fp32
+            },
         })
+    }
+
+    /// The kernel path the products run on (`"amx-bf16"`, ...).
+    pub fn kernel(&self) -> KernelPath {
+        self.vit.kernel()
+    }
+
+    /// The precision of the products.
+    pub fn precision(&self) -> Precision {
+        if self.kernel().is_bf16() {
+            Precision::Bf16
+        } else {
+            Precision::Fp32
+        }
+    }
+
+    /// Whether bf16 was asked for but the CPU has no bf16 GEMM (fp32 runs).
+    pub fn fell_back(&self) -> bool {
+        self.requested != self.precision()
     }
 
     /// Use another position-embedding interpolation (clears the cache).
@@ -353,52 +420,30 @@ impl VisualEncoder {
         let per = c.num_channels * h * w;
         let mut tokens = vec![0.0f32; b * n * d];
         let mut cls = vec![0.0f32; if return_cls { b * d } else { 0 }];
-        let sample = |i: usize| Sample {
-            pixels: &data[i * per..(i + 1) * per],
-            height: h,
-            width: w,
-            pos: &pos,
-        };
-        let threads = self.num_threads;
-        let mut outs: Vec<SampleOut<'_>> = {
-            let mut cls_chunks: Vec<Option<&mut [f32]>> = if return_cls {
-                cls.chunks_mut(d).map(Some).collect()
-            } else {
-                (0..b).map(|_| None).collect()
-            };
-            tokens
-                .chunks_mut(n * d)
-                .zip(cls_chunks.drain(..))
-                .enumerate()
-                .map(|(i, (t, c))| (i, t, c))
-                .collect()
-        };
-        // Whole rounds of `threads` samples run one sample per thread; the rest
-        // (and batch 1) split each sample's rows over the threads.
-        let rounds = b / threads * threads;
-        let rest = outs.split_off(rounds);
+        // Samples per stacked pass; a multiple of the thread count when the
+        // batch allows, so that attention splits by whole samples.
+        let mut group = (GROUP_ROWS / (n + 1)).max(1).min(b);
+        if group > self.num_threads {
+            group -= group % self.num_threads;
+        }
+        let mut ws = self.take_workspace();
         self.pool.install(|| {
-            if rounds > 0 {
-                let per_thread = rounds / threads;
-                let mut groups: Vec<Vec<_>> = Vec::with_capacity(threads);
-                let mut it = outs.into_iter();
-                for _ in 0..threads {
-                    groups.push(it.by_ref().take(per_thread).collect());
-                }
-                groups.into_par_iter().for_each(|group| {
-                    let mut ws = self.take_workspace();
-                    for (i, t, c) in group {
-                        self.vit.forward(&sample(i), 1, &mut ws, t, c);
-                    }
-                    self.give_workspace(ws);
-                });
-            }
-            for (i, t, c) in rest {
-                let mut ws = self.take_workspace();
-                self.vit.forward(&sample(i), threads, &mut ws, t, c);
-                self.give_workspace(ws);
+            let mut cls_chunks = cls.chunks_mut(group * d);
+            for (g, out) in tokens.chunks_mut(group * n * d).enumerate() {
+                let samples = out.len() / (n * d);
+                let batch = Batch {
+                    pixels: &data[g * group * per..(g * group + samples) * per],
+                    batch: samples,
+                    height: h,
+                    width: w,
+                    pos: &pos,
+                };
+                let cls_out = if return_cls { cls_chunks.next() } else { None };
+                self.vit
+                    .forward(&batch, self.num_threads, &mut ws, out, cls_out);
             }
         });
+        self.give_workspace(ws);
         let shaped = "output length matches its shape";
         Encoded {
             tokens: Array3::from_shape_vec((b, n, d), tokens).expect(shaped),
@@ -416,7 +461,7 @@ impl VisualEncoder {
 
     fn give_workspace(&self, ws: Workspace) {
         let mut idle = self.workspaces.lock().expect("workspace lock");
-        if idle.len() < 2 * self.num_threads + 2 {
+        if idle.len() < 2 {
             idle.push(ws);
         }
     }
