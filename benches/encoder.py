@@ -1,16 +1,23 @@
-"""Encoder benchmark: Rust zerotouch.VisualEncoder vs transformers eager vs ONNX
-Runtime vs OpenVINO fp32, DINOv2 ViT-S/14 at 224x224, in one run.
+"""Encoder benchmark: Rust zerotouch.VisualEncoder (fp32 and bf16) against
+transformers eager, ONNX Runtime and OpenVINO (fp32 and bf16), DINOv2 ViT-S/14
+at 224x224, in one run.
 
 All runtimes use the same random-weight ViT-S/14 (transformers Dinov2Model,
 image_size 518 as facebook/dinov2-small, so the position embedding is
-interpolated to 16x16 at 224), the same thread count T, and the same input. ONNX
-Runtime and OpenVINO (INFERENCE_PRECISION_HINT=f32) run the transformers model
-exported with torch.onnx.export. Calls are interleaved round-robin so machine
-noise hits every runtime alike; medians per image are reported, with ratios. It
-also times ZeroTouch.predict (uint8 224x224 image -> Prediction) at batch 1 with
-the default decoder.
+interpolated to 16x16 at 224), the same thread count T (``torch.set_num_threads``,
+ORT ``intra_op_num_threads``, OpenVINO ``INFERENCE_NUM_THREADS``) and the same
+input. ONNX Runtime and OpenVINO (``INFERENCE_PRECISION_HINT`` f32 or bf16) run
+the transformers model exported with torch.onnx.export. Calls are interleaved
+round-robin, repeat by repeat, so that load on a shared machine hits every
+runtime alike; medians per image are reported, with ratios against zerotouch.
+ZeroTouch.predict (one uint8 224x224 frame -> Prediction, preprocessing
+included, the default decoder) is timed in the same rounds at batch 1, fp32 and
+bf16 (``ZeroTouch.load(..., precision=)`` sets both models).
 
-    python benches/encoder.py [--threads 2] [--repeats 10] [--batches 1,8]
+Peak memory: each runtime in its own subprocess loads the model and encodes one
+batch of 8; its peak RSS (``ru_maxrss``) is reported (``--no-memory`` skips it).
+
+    python benches/encoder.py [--threads 2] [--repeats 10] [--batches 1,8] [--no-memory]
 
 Build the extension in release mode first (``maturin develop --release``).
 """
@@ -18,7 +25,11 @@ Build the extension in release mode first (``maturin develop --release``).
 from __future__ import annotations
 
 import argparse
+import json
+import resource
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 import warnings
@@ -26,6 +37,15 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+
+RUNTIMES = (
+    "transformers eager",
+    "ONNX Runtime",
+    "OpenVINO fp32",
+    "OpenVINO bf16",
+    "zerotouch fp32",
+    "zerotouch bf16",
+)
 
 
 def make_model(folder: Path) -> Any:
@@ -38,6 +58,12 @@ def make_model(folder: Path) -> Any:
     model = Dinov2Model(config).eval()
     model.save_pretrained(folder, safe_serialization=True)
     return model
+
+
+def load_hf(folder: Path) -> Any:
+    from transformers import Dinov2Model
+
+    return Dinov2Model.from_pretrained(folder, attn_implementation="eager").eval()
 
 
 def export_onnx(model: Any, path: Path) -> None:
@@ -64,16 +90,67 @@ def export_onnx(model: Any, path: Path) -> None:
     )
 
 
+def build(name: str, tmp: Path, threads: int, model: Any = None) -> Callable[[np.ndarray], Any]:
+    """The encode function of runtime `name` (pixel values -> tokens)."""
+    if name == "transformers eager":
+        import torch
+
+        torch.set_num_threads(threads)
+        m = model if model is not None else load_hf(tmp / "vits14")
+
+        def run_hf(x: np.ndarray) -> Any:
+            with torch.no_grad():
+                return m(pixel_values=torch.from_numpy(x)).last_hidden_state[:, 1:].numpy()
+
+        return run_hf
+    if name == "ONNX Runtime":
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+        session = ort.InferenceSession(str(tmp / "vits14.onnx"), opts, providers=["CPUExecutionProvider"])
+        return lambda x: session.run(None, {"pixel_values": x})[0]
+    if name.startswith("OpenVINO"):
+        import openvino as ov
+
+        hint = "bf16" if name.endswith("bf16") else "f32"
+        compiled = ov.Core().compile_model(
+            str(tmp / "vits14.onnx"),
+            "CPU",
+            {"INFERENCE_NUM_THREADS": threads, "INFERENCE_PRECISION_HINT": hint, "PERFORMANCE_HINT": "LATENCY"},
+        )
+        return lambda x: compiled(x)[0]
+    if name.startswith("zerotouch"):
+        import zerotouch
+
+        precision = name.split()[-1]
+        encoder = zerotouch.VisualEncoder.load(tmp / "vits14", num_threads=threads, precision=precision)
+        return encoder.encode_pixels
+    raise ValueError(name)
+
+
+def child(name: str, tmp: Path, threads: int) -> None:
+    """Subprocess entry: load one runtime, encode a batch of 8, print peak RSS."""
+    fn = build(name, tmp, threads)
+    fn(np.random.default_rng(0).standard_normal((8, 3, 224, 224)).astype(np.float32))
+    print(json.dumps({"peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--batches", default="1,8")
+    parser.add_argument("--no-memory", action="store_true")
+    parser.add_argument("--child", help=argparse.SUPPRESS)
+    parser.add_argument("--dir", help=argparse.SUPPRESS)
     args = parser.parse_args()
     threads = args.threads
+    if args.child:
+        child(args.child, Path(args.dir), threads)
+        return
 
-    import onnxruntime as ort
-    import openvino as ov
     import torch
 
     import zerotouch
@@ -82,72 +159,85 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="zt-encoder-bench-"))
     model = make_model(tmp / "vits14")
     export_onnx(model, tmp / "vits14.onnx")
-
-    encoder = zerotouch.VisualEncoder.load(tmp / "vits14", num_threads=threads)
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = threads
-    opts.inter_op_num_threads = 1
-    session = ort.InferenceSession(str(tmp / "vits14.onnx"), opts, providers=["CPUExecutionProvider"])
-    core = ov.Core()
-    compiled = core.compile_model(
-        str(tmp / "vits14.onnx"),
-        "CPU",
-        {"INFERENCE_NUM_THREADS": threads, "INFERENCE_PRECISION_HINT": "f32", "PERFORMANCE_HINT": "LATENCY"},
-    )
-
+    runtimes = {name: build(name, tmp, threads, model) for name in RUNTIMES}
     rng = np.random.default_rng(0)
-    runtimes: dict[str, Callable[[np.ndarray], Any]] = {
-        "zerotouch (Rust)": encoder.encode_pixels,
-        "transformers eager": lambda x: model(pixel_values=torch.from_numpy(x)).last_hidden_state,
-        "ONNX Runtime": lambda x: session.run(None, {"pixel_values": x})[0],
-        "OpenVINO fp32": lambda x: compiled(x)[0],
-    }
-    # Correctness first: every runtime agrees with transformers.
-    x = rng.standard_normal((1, 3, 224, 224)).astype(np.float32)
-    with torch.no_grad():
-        ref = model(pixel_values=torch.from_numpy(x)).last_hidden_state[:, 1:].numpy()
-        for name, fn in runtimes.items():
-            out = np.asarray(fn(x))
-            out = out[:, 1:] if out.shape[1] == ref.shape[1] + 1 else out
-            print(f"{name}: max |diff| vs transformers {np.abs(out - ref).max():.2e}")
 
-    results: dict[tuple[str, int], list[float]] = {}
-    batches = [int(b) for b in args.batches.split(",")]
-    with torch.no_grad():
-        for b in batches:
-            xb = rng.standard_normal((b, 3, 224, 224)).astype(np.float32)
-            for fn in runtimes.values():
-                fn(xb)  # warm up
-            for _ in range(args.repeats):
-                for name, fn in runtimes.items():
-                    t0 = time.perf_counter()
-                    fn(xb)
-                    results.setdefault((name, b), []).append((time.perf_counter() - t0) / b * 1e3)
+    # Accuracy against transformers, relative Frobenius norm per image (max over images).
+    x = rng.standard_normal((2, 3, 224, 224)).astype(np.float32)
+    ref = runtimes["transformers eager"](x)
+    print(f"CPU kernels: zerotouch bf16 on {zerotouch.VisualEncoder.load(tmp / 'vits14', precision='bf16').kernel}")
+    print("accuracy against transformers (tokens, max over 2 images):")
+    for name, fn in runtimes.items():
+        out = np.asarray(fn(x))
+        rel = max(np.linalg.norm(out[i] - ref[i]) / np.linalg.norm(ref[i]) for i in range(len(x)))
+        print(f"  {name:20s} max |diff| {np.abs(out - ref).max():.2e}   ||diff||/||ref|| {rel:.2e}")
 
     # ZeroTouch.predict end to end at batch 1 (preprocessing + encoder + decoder).
     from zerotouch.nn import DecoderConfig, ZeroTouchDecoder
 
     decoder_path = tmp / "decoder.safetensors"
+    torch.manual_seed(0)
     ZeroTouchDecoder(DecoderConfig()).eval().export(decoder_path)
-    zt = zerotouch.ZeroTouch(encoder, zerotouch.ContactDecoder.load(decoder_path, num_threads=threads))
     image = rng.integers(0, 256, (224, 224, 3), dtype=np.uint8)
-    zt.predict(image, 0.5, np.array([0, 0, -1], np.float32))
-    e2e = []
-    for _ in range(args.repeats):
-        t0 = time.perf_counter()
-        zt.predict(image, 0.5, np.array([0, 0, -1], np.float32))
-        e2e.append((time.perf_counter() - t0) * 1e3)
+    gravity = np.array([0, 0, -1], np.float32)
+    e2e: dict[str, Callable[[], Any]] = {}
+    for precision in ("fp32", "bf16"):
+        zt = zerotouch.ZeroTouch.load(
+            tmp / "vits14", decoder_path, num_threads=threads, precision=precision
+        )
+        e2e[f"ZeroTouch.predict {precision}"] = lambda zt=zt: zt.predict(image, 0.5, gravity)
+        print(f"ZeroTouch {precision}: encoder {zt.encoder.kernel}, decoder {zt.decoder.kernel}")
 
-    print(f"\nDINOv2 ViT-S/14 at 224x224, fp32, {threads} threads, median ms per image ({args.repeats} interleaved runs)\n")
-    head = "| runtime | " + " | ".join(f"batch {b}" for b in batches) + " | " + " | ".join(f"Rust speed-up b{b}" for b in batches) + " |"
-    print(head)
-    print("|---|" + "---:|" * (2 * len(batches)))
-    rust = {b: statistics.median(results[("zerotouch (Rust)", b)]) for b in batches}
-    for name in runtimes:
-        med = [statistics.median(results[(name, b)]) for b in batches]
-        ratio = [m / rust[b] for m, b in zip(med, batches)]
-        print(f"| {name} | " + " | ".join(f"{m:.1f}" for m in med) + " | " + " | ".join(f"{r:.2f}x" for r in ratio) + " |")
-    print(f"\nZeroTouch.predict, one uint8 224x224 image to Prediction (default decoder): median {statistics.median(e2e):.1f} ms")
+    results: dict[tuple[str, int], list[float]] = {}
+    batches = [int(b) for b in args.batches.split(",")]
+    for b in batches:
+        xb = rng.standard_normal((b, 3, 224, 224)).astype(np.float32)
+        for fn in runtimes.values():
+            fn(xb)  # warm up
+        for f in e2e.values():
+            f()
+        for _ in range(args.repeats):
+            for name, fn in runtimes.items():
+                t0 = time.perf_counter()
+                fn(xb)
+                results.setdefault((name, b), []).append((time.perf_counter() - t0) / b * 1e3)
+            if b == 1:
+                for name, f in e2e.items():
+                    t0 = time.perf_counter()
+                    f()
+                    results.setdefault((name, 1), []).append((time.perf_counter() - t0) * 1e3)
+
+    med = {key: statistics.median(v) for key, v in results.items()}
+    print(
+        f"\nDINOv2 ViT-S/14 at 224x224, {threads} thread(s), median ms per image "
+        f"({args.repeats} interleaved rounds)\n"
+    )
+    cols = [f"batch {b}" for b in batches]
+    cols += [f"zt fp32 speed-up b{b}" for b in batches] + [f"zt bf16 speed-up b{b}" for b in batches]
+    print("| runtime | " + " | ".join(cols) + " |")
+    print("|---|" + "---:|" * len(cols))
+    for name in list(RUNTIMES) + list(e2e):
+        times = [med.get((name, b)) for b in batches]
+        cells = [f"{t:.1f}" if t is not None else "" for t in times]
+        for zt in ("zerotouch fp32", "zerotouch bf16"):
+            for b, t in zip(batches, times):
+                cells.append(f"{t / med[(zt, b)]:.2f}x" if t is not None and not name.startswith("ZeroTouch") else "")
+        print(f"| {name} | " + " | ".join(cells) + " |")
+    print("\n(speed-up = the row's time / zerotouch's time: above 1, zerotouch is faster; "
+          "ZeroTouch.predict rows: one uint8 frame to Prediction, batch 1)")
+
+    if not args.no_memory:
+        print(f"\nPeak RSS, one process per runtime: load + one batch of 8, {threads} thread(s)\n")
+        print("| runtime | peak RSS (MB) |\n|---|---:|")
+        for name in RUNTIMES:
+            out = subprocess.run(
+                [sys.executable, __file__, "--child", name, "--dir", str(tmp), "--threads", str(threads)],
+                check=True,
+                capture_output=True,
+                text=True,
+            ).stdout
+            rss = json.loads(out.strip().splitlines()[-1])["peak_rss_mb"]
+            print(f"| {name} | {rss:.0f} |")
 
 
 if __name__ == "__main__":

@@ -34,10 +34,18 @@ use crate::model::layers::{gelu_inplace, LayerNorm};
 /// Rows per sub-block of the row-local pass (its MLP hidden rows stay in L2).
 const SUB: usize = 128;
 
-/// `y = x W^T + b` with `W` packed for one kernel path.
+/// Inputs per packed slice of a weight: a long product (fc2's 1536 inputs)
+/// runs as accumulating products over slices of about this width, so that the
+/// rows of `x` and the weight panel of a slice stay in L1/L2.
+const K_SLICE: usize = 384;
+
+/// `y = x W^T + b` with `W` packed for one kernel path, in slices of inputs.
 pub struct Dense {
-    w: PackedWeight,
+    /// `(first input, weight slice)`, slices in order of their inputs.
+    slices: Vec<(usize, PackedWeight)>,
     b: Vec<f32>,
+    inputs: usize,
+    outputs: usize,
 }
 
 impl Dense {
@@ -49,23 +57,44 @@ impl Dense {
         outputs: usize,
         inputs: usize,
     ) -> Dense {
+        assert_eq!(weight.len(), outputs * inputs, "weight shape");
+        let count = (inputs / K_SLICE).max(1);
+        let width = inputs.div_ceil(count).div_ceil(32) * 32;
+        let slices = (0..inputs)
+            .step_by(width.max(1))
+            .map(|p0| {
+                let mut w = PackedWeight::empty(kernel);
+                w.repack_weight(&weight[p0..], outputs, width.min(inputs - p0), inputs);
+                (p0, w)
+            })
+            .collect();
         Dense {
-            w: PackedWeight::from_weight(weight, outputs, inputs, kernel),
+            slices,
             b: bias,
+            inputs,
+            outputs,
         }
     }
 
     /// `out = x W^T + b`, or `out += x W^T + b` when `accumulate`, for `rows` rows.
     fn forward(&self, x: &[f32], rows: usize, out: &mut [f32], accumulate: bool) {
-        let (k, n) = (self.w.inputs(), self.w.outputs());
-        kernels::linear(
-            &x[..rows * k],
-            rows,
-            &self.w,
-            &self.b,
-            &mut out[..rows * n],
-            accumulate,
-        );
+        let (k, n) = (self.inputs, self.outputs);
+        let (x, out) = (&x[..rows * k], &mut out[..rows * n]);
+        for (i, (p0, w)) in self.slices.iter().enumerate() {
+            let first = i == 0;
+            let bias = first.then_some(&self.b[..]);
+            kernels::gemm(
+                &x[*p0..],
+                k,
+                rows,
+                w,
+                1.0,
+                bias,
+                out,
+                n,
+                accumulate || !first,
+            );
+        }
     }
 }
 
@@ -80,6 +109,7 @@ pub struct Block {
     fc1: Dense,
     /// Second MLP layer with λ2 folded in.
     fc2: Dense,
+    heads: usize,
 }
 
 /// The loaded ViT.
@@ -181,6 +211,7 @@ impl Vit {
                     norm2: ln(&format!("{pre}.norm2"))?,
                     fc1: Dense::new(kernel, &f1w, f1b, m, d),
                     fc2: Dense::new(kernel, &f2w, f2b, d, m),
+                    heads: c.num_heads,
                 }
             } else {
                 let pre = format!("blocks.{i}");
@@ -199,6 +230,7 @@ impl Vit {
                     norm2: ln(&format!("{pre}.norm2"))?,
                     fc1: Dense::new(kernel, &f1w, f1b, m, d),
                     fc2: Dense::new(kernel, &f2w, f2b, d, m),
+                    heads: c.num_heads,
                 }
             };
             blocks.push(block);
@@ -264,13 +296,6 @@ pub struct Batch<'a> {
     pub pos: &'a [f32],
 }
 
-/// One attention work item: the query rows `q0..q1` of sample `s`.
-struct AttnItem<'a> {
-    s: usize,
-    q0: usize,
-    out: &'a mut [f32],
-}
-
 impl Vit {
     /// The kernel path the products run on.
     pub fn kernel(&self) -> KernelPath {
@@ -323,50 +348,46 @@ impl Vit {
         );
 
         let heads = c.num_heads;
-        // Query rows per attention item: whole samples when they spread evenly
-        // over the threads, else each sample cut into `threads` ranges.
-        let q_rows = if b.is_multiple_of(threads) {
-            t
-        } else {
-            t.div_ceil(threads)
-        };
+        let dh = d / heads;
+        // Attention writes head-major, (B, heads, T, dh): one item is a sample
+        // (all heads) when the samples spread evenly over the threads, else one
+        // (sample, head), so no two threads pack the same keys and values.
+        let per_sample = b.is_multiple_of(threads);
+        let item_len = if per_sample { heads * t * dh } else { t * dh };
         for (bi, block) in self.blocks.iter().enumerate() {
             let next = self.blocks.get(bi + 1);
             let qkv_all = &*qkv;
-            let mut items = Vec::with_capacity(b * t.div_ceil(q_rows));
-            let mut rest = &mut attn[..];
-            for si in 0..b {
-                for q0 in (0..t).step_by(q_rows) {
-                    let rows = q_rows.min(t - q0);
-                    let (head, tail) = rest.split_at_mut(rows * d);
-                    items.push(AttnItem {
-                        s: si,
-                        q0,
-                        out: head,
-                    });
-                    rest = tail;
-                }
-            }
-            run_parts(threads, items.into_iter(), |item| {
-                let base = item.s * t * 3 * d;
-                let rows = item.out.len() / d;
-                let at = |col: usize, row: usize| AttnInput {
-                    data: &qkv_all[base + row * 3 * d + col..],
-                    stride: 3 * d,
-                };
-                kernels::attention(
-                    self.kernel,
-                    at(0, item.q0),
-                    at(d, 0),
-                    at(2 * d, 0),
-                    rows,
-                    t,
-                    heads,
-                    d,
-                    item.out,
-                    None,
-                );
-            });
+            run_parts(
+                threads,
+                attn.chunks_mut(item_len).enumerate(),
+                |(i, out)| {
+                    let (si, h0) = if per_sample {
+                        (i, 0)
+                    } else {
+                        (i / heads, i % heads)
+                    };
+                    let base = si * t * 3 * d;
+                    let at = |col: usize| AttnInput {
+                        data: &qkv_all[base + col..],
+                        stride: 3 * d,
+                    };
+                    for (j, out) in out.chunks_mut(t * dh).enumerate() {
+                        let c0 = (h0 + j) * dh;
+                        kernels::attention(
+                            self.kernel,
+                            at(c0),
+                            at(d + c0),
+                            at(2 * d + c0),
+                            t,
+                            t,
+                            1,
+                            dh,
+                            out,
+                            None,
+                        );
+                    }
+                },
+            );
             let attn = &*attn;
             run_parts(
                 threads,
@@ -375,9 +396,7 @@ impl Vit {
                     .zip(scratch.iter_mut())
                     .enumerate(),
                 |(i, ((xr, qr), sc))| {
-                    let r0 = i * chunk;
-                    let rows = xr.len() / d;
-                    block.mlp(&attn[r0 * d..(r0 + rows) * d], xr, sc, c.mlp_hidden);
+                    block.mlp(attn, i * chunk, t, xr, sc, c.mlp_hidden);
                     if let Some(next) = next {
                         next.norm_qkv(xr, qr, sc);
                     }
@@ -463,13 +482,32 @@ impl Block {
         }
     }
 
-    /// `x += proj attn`, then `x += fc2 GELU(fc1 LN2 x)`, in sub-blocks.
-    fn mlp(&self, attn: &[f32], x: &mut [f32], sc: &mut PartScratch, hidden: usize) {
+    /// `x += proj attn`, then `x += fc2 GELU(fc1 LN2 x)`, in sub-blocks, for
+    /// the rows `r0 ..` of `x`; `attn` is head-major (B, heads, T, dh).
+    fn mlp(
+        &self,
+        attn: &[f32],
+        r0: usize,
+        t: usize,
+        x: &mut [f32],
+        sc: &mut PartScratch,
+        hidden: usize,
+    ) {
         let d = self.norm1.weight.len();
-        for (xs, a) in x.chunks_mut(SUB * d).zip(attn.chunks(SUB * d)) {
+        for (sb, xs) in x.chunks_mut(SUB * d).enumerate() {
             let rows = xs.len() / d;
-            self.proj.forward(a, rows, xs, true);
             let ln = sized(&mut sc.ln, rows * d);
+            // Gather the sub-block's attention rows (heads side by side).
+            let dh = d / self.heads;
+            for (j, row) in ln.chunks_exact_mut(d).enumerate() {
+                let r = r0 + sb * SUB + j;
+                let (si, ti) = (r / t, r % t);
+                for (h, part) in row.chunks_exact_mut(dh).enumerate() {
+                    let src = ((si * self.heads + h) * t + ti) * dh;
+                    part.copy_from_slice(&attn[src..src + dh]);
+                }
+            }
+            self.proj.forward(ln, rows, xs, true);
             self.norm2.forward(xs, ln);
             let h = sized(&mut sc.hidden, rows * hidden);
             self.fc1.forward(ln, rows, h, false);

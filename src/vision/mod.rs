@@ -17,6 +17,8 @@ pub mod forward;
 pub mod interp;
 pub mod preprocess;
 pub mod weights;
+#[cfg(test)]
+mod tests;
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
