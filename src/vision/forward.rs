@@ -31,13 +31,18 @@ use crate::error::Result;
 use crate::kernels::{self, AttnInput, KernelPath, PackedWeight};
 use crate::model::layers::{gelu_inplace, LayerNorm};
 
+/// Query rows per block of the kernels' attention.
+const QUERY_BLOCK: usize = 64;
+
 /// Rows per sub-block of the row-local pass (its MLP hidden rows stay in L2).
 const SUB: usize = 128;
 
-/// Inputs per packed slice of a weight: a long product (fc2's 1536 inputs)
-/// runs as accumulating products over slices of about this width, so that the
-/// rows of `x` and the weight panel of a slice stay in L1/L2.
-const K_SLICE: usize = 384;
+/// Inputs per packed slice of a weight: every product runs as accumulating
+/// products over slices of about this width, so that the weight panel of a
+/// slice (32 columns) stays in L1 across the row blocks. Measured on ViT-S
+/// shapes (`examples/vit_slices.rs`, 128 rows): AMX 1.2-1.4x faster than
+/// unsliced at 192 inputs, fp32 AVX-512 1.0-1.05x.
+const K_SLICE: usize = 192;
 
 /// `y = x W^T + b` with `W` packed for one kernel path, in slices of inputs.
 pub struct Dense {
@@ -326,9 +331,21 @@ impl Vit {
         if ws.parts.len() < parts {
             ws.parts.resize_with(parts, PartScratch::default);
         }
+        let heads = c.num_heads;
+        let dh = d / heads;
+        // Query rows computed per head: on AMX a last query block of 1..7 rows
+        // (257 = 4 x 64 + 1) would run on the slower AVX512-BF16 kernel, so the
+        // queries are padded to 8 rows there (rows of the next sample, or
+        // spare rows of the buffer: finite values, whose outputs are dropped).
+        let rem = t % QUERY_BLOCK;
+        let tq = if self.kernel == KernelPath::AmxBf16 && rem != 0 && rem < 8 {
+            t - rem + 8
+        } else {
+            t
+        };
         let x = sized(&mut ws.x, m * d);
-        let qkv = sized(&mut ws.qkv, m * 3 * d);
-        let attn = sized(&mut ws.attn, m * d);
+        let qkv = sized(&mut ws.qkv, (m + tq - t) * 3 * d);
+        let attn = sized(&mut ws.attn, b * heads * tq * dh);
         let scratch = &mut ws.parts[..parts];
 
         // Embedding, then block 0's LN1 and q/k/v, row-local.
@@ -347,13 +364,11 @@ impl Vit {
             },
         );
 
-        let heads = c.num_heads;
-        let dh = d / heads;
-        // Attention writes head-major, (B, heads, T, dh): one item is a sample
+        // Attention writes head-major, (B, heads, tq, dh): one item is a sample
         // (all heads) when the samples spread evenly over the threads, else one
         // (sample, head), so no two threads pack the same keys and values.
         let per_sample = b.is_multiple_of(threads);
-        let item_len = if per_sample { heads * t * dh } else { t * dh };
+        let item_len = if per_sample { heads * tq * dh } else { tq * dh };
         for (bi, block) in self.blocks.iter().enumerate() {
             let next = self.blocks.get(bi + 1);
             let qkv_all = &*qkv;
@@ -371,14 +386,14 @@ impl Vit {
                         data: &qkv_all[base + col..],
                         stride: 3 * d,
                     };
-                    for (j, out) in out.chunks_mut(t * dh).enumerate() {
+                    for (j, out) in out.chunks_mut(tq * dh).enumerate() {
                         let c0 = (h0 + j) * dh;
                         kernels::attention(
                             self.kernel,
                             at(c0),
                             at(d + c0),
                             at(2 * d + c0),
-                            t,
+                            tq,
                             t,
                             1,
                             dh,
@@ -396,7 +411,7 @@ impl Vit {
                     .zip(scratch.iter_mut())
                     .enumerate(),
                 |(i, ((xr, qr), sc))| {
-                    block.mlp(attn, i * chunk, t, xr, sc, c.mlp_hidden);
+                    block.mlp(attn, i * chunk, (t, tq), xr, sc, c.mlp_hidden);
                     if let Some(next) = next {
                         next.norm_qkv(xr, qr, sc);
                     }
@@ -483,12 +498,13 @@ impl Block {
     }
 
     /// `x += proj attn`, then `x += fc2 GELU(fc1 LN2 x)`, in sub-blocks, for
-    /// the rows `r0 ..` of `x`; `attn` is head-major (B, heads, T, dh).
+    /// the rows `r0 ..` of `x`; `attn` is head-major (B, heads, tq, dh) for
+    /// samples of `t` tokens.
     fn mlp(
         &self,
         attn: &[f32],
         r0: usize,
-        t: usize,
+        (t, tq): (usize, usize),
         x: &mut [f32],
         sc: &mut PartScratch,
         hidden: usize,
@@ -503,7 +519,7 @@ impl Block {
                 let r = r0 + sb * SUB + j;
                 let (si, ti) = (r / t, r % t);
                 for (h, part) in row.chunks_exact_mut(dh).enumerate() {
-                    let src = ((si * self.heads + h) * t + ti) * dh;
+                    let src = ((si * self.heads + h) * tq + ti) * dh;
                     part.copy_from_slice(&attn[src..src + dh]);
                 }
             }

@@ -16,9 +16,9 @@ pub mod config;
 pub mod forward;
 pub mod interp;
 pub mod preprocess;
-pub mod weights;
 #[cfg(test)]
 mod tests;
+pub mod weights;
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};

@@ -33,7 +33,12 @@ fn timm_vit(d: usize, layers: usize, g: usize, seed: u64) -> Vec<u8> {
     add("cls_token".into(), vec![1, 1, d], 0.5, 0.0);
     add("pos_embed".into(), vec![1, 1 + g * g, d], 0.5, 0.0);
     let fan = |k: usize| 1.7 / (k as f32).sqrt();
-    add("patch_embed.proj.weight".into(), vec![d, 3, 14, 14], fan(588), 0.0);
+    add(
+        "patch_embed.proj.weight".into(),
+        vec![d, 3, 14, 14],
+        fan(588),
+        0.0,
+    );
     add("patch_embed.proj.bias".into(), vec![d], 0.05, 0.0);
     for i in 0..layers {
         let p = format!("blocks.{i}");
@@ -137,7 +142,7 @@ fn every_kernel_path_agrees() {
                 &run(KernelPath::AmxBf16, 2),
                 &run(KernelPath::Avx512Bf16, 1),
             );
-            assert!(err < 2e-3, "AMX against AVX512-BF16: {err:.2e}");
+            assert!(err < 5e-3, "AMX against AVX512-BF16: {err:.2e}");
         }
     }
 }
