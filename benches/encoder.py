@@ -15,7 +15,8 @@ included, the default decoder) is timed in the same rounds at batch 1, fp32 and
 bf16 (``ZeroTouch.load(..., precision=)`` sets both models).
 
 Peak memory: each runtime in its own subprocess loads the model and encodes one
-batch of 8; its peak RSS (``ru_maxrss``) is reported (``--no-memory`` skips it).
+batch of 8; its peak RSS (VmHWM, interpreter and imports included) is reported
+(``--no-memory`` skips it).
 
     python benches/encoder.py [--threads 2] [--repeats 10] [--batches 1,8] [--no-memory]
 
@@ -130,11 +131,20 @@ def build(name: str, tmp: Path, threads: int, model: Any = None) -> Callable[[np
     raise ValueError(name)
 
 
+def peak_rss_mb() -> float:
+    """This process's peak resident set (VmHWM; ``ru_maxrss`` would carry the
+    parent's peak over fork and exec)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def child(name: str, tmp: Path, threads: int) -> None:
     """Subprocess entry: load one runtime, encode a batch of 8, print peak RSS."""
     fn = build(name, tmp, threads)
     fn(np.random.default_rng(0).standard_normal((8, 3, 224, 224)).astype(np.float32))
-    print(json.dumps({"peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+    print(json.dumps({"peak_rss_mb": peak_rss_mb()}))
 
 
 def main() -> None:

@@ -68,6 +68,7 @@ def test_token_cache_round_trip(models: tuple[pathlib.Path, pathlib.Path], tmp_p
     reopened = TokenCache.open(tmp_path / "cache")
     np.testing.assert_array_equal(reopened[np.array([[20, 40]])], want[[[3, 0]]])
     assert reopened.meta["crop_size"] == 98
+    assert reopened.meta["precision"] == "fp32" and reopened.meta["kernel"] == encoder.kernel
     # An iterable of single images works too; an existing cache is not overwritten.
     with pytest.raises(zerotouch.InvalidInputError, match="path"):
         TokenCache.build(encoder, iter(images), frames, tmp_path / "cache")

@@ -156,6 +156,8 @@ class TokenCache:
                 "encoder": encoder.config,
                 "layout": encoder.layout,
                 "interpolation": encoder.interpolation,
+                "precision": encoder.precision,
+                "kernel": encoder.kernel,
                 "shortest_edge": shortest_edge,
                 "crop_size": crop_size,
             }

@@ -277,17 +277,24 @@ fn sized(buf: &mut Vec<f32>, len: usize) -> &mut [f32] {
     &mut buf[..len]
 }
 
-/// Rows per thread for `m` rows over `threads` threads: near-equal, rounded
-/// up to a multiple of 32 (the AMX row block) when every thread still gets work.
+/// Rows per thread for `m` rows over `threads` threads: near-equal (rounding
+/// to the AMX row block of 32 would save no block: 257 rows are 5 + 4 blocks
+/// either way, and it would unbalance the fp32 kernel).
 fn part_rows(m: usize, threads: usize) -> usize {
-    let threads = threads.max(1);
-    let even = m.div_ceil(threads);
-    let rounded = even.div_ceil(32) * 32;
-    if rounded * (threads - 1) < m {
-        rounded
+    m.div_ceil(threads.max(1))
+}
+
+/// The sub-blocks `start..end` of `rows` rows: [`SUB`] rows each, the last one
+/// taking a remainder below 32 rows (so no product runs on a few rows only).
+fn sub_blocks(rows: usize) -> impl Iterator<Item = std::ops::Range<usize>> {
+    let full = if rows % SUB < 32 && rows > SUB {
+        rows / SUB - 1
     } else {
-        even
-    }
+        rows / SUB
+    };
+    (0..full)
+        .map(|i| i * SUB..(i + 1) * SUB)
+        .chain((full * SUB < rows).then_some(full * SUB..rows))
 }
 
 /// A group of samples: pixels, grid and the position embedding for that grid.
@@ -489,8 +496,10 @@ impl Block {
     /// `qkv = (LN1 x) Wqkv^T + b` for the rows of `x`, in sub-blocks.
     fn norm_qkv(&self, x: &[f32], qkv: &mut [f32], sc: &mut PartScratch) {
         let d = self.norm1.weight.len();
-        for (xs, qs) in x.chunks(SUB * d).zip(qkv.chunks_mut(SUB * 3 * d)) {
-            let rows = xs.len() / d;
+        for sb in sub_blocks(x.len() / d) {
+            let rows = sb.len();
+            let xs = &x[sb.start * d..sb.end * d];
+            let qs = &mut qkv[sb.start * 3 * d..sb.end * 3 * d];
             let ln = sized(&mut sc.ln, rows * d);
             self.norm1.forward(xs, ln);
             self.qkv.forward(ln, rows, qs, false);
@@ -510,13 +519,14 @@ impl Block {
         hidden: usize,
     ) {
         let d = self.norm1.weight.len();
-        for (sb, xs) in x.chunks_mut(SUB * d).enumerate() {
-            let rows = xs.len() / d;
+        for sb in sub_blocks(x.len() / d) {
+            let rows = sb.len();
+            let xs = &mut x[sb.start * d..sb.end * d];
             let ln = sized(&mut sc.ln, rows * d);
             // Gather the sub-block's attention rows (heads side by side).
             let dh = d / self.heads;
             for (j, row) in ln.chunks_exact_mut(d).enumerate() {
-                let r = r0 + sb * SUB + j;
+                let r = r0 + sb.start + j;
                 let (si, ti) = (r / t, r % t);
                 for (h, part) in row.chunks_exact_mut(dh).enumerate() {
                     let src = ((si * self.heads + h) * tq + ti) * dh;
