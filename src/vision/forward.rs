@@ -18,8 +18,9 @@
 //! `fc2` at load time, and the residual add is the accumulating store of those
 //! GEMMs, so each block is two parallel passes:
 //!
-//! 1. attention, per (sample, range of query rows), on the kernels' fused
-//!    attention (query blocks, no full score matrix);
+//! 1. attention per (sample, head), on the kernels' fused attention (query
+//!    blocks, no full score matrix), or on AMX for 64-wide heads with the
+//!    ViT's own head kernel (`amx_attention.rs`);
 //! 2. per thread, in sub-blocks of [`SUB`] rows that stay in cache: `x += proj
 //!    attn`, LN2, fc1, GELU, `x += fc2 h`, then the next block's LN1 and q/k/v.
 
@@ -344,8 +345,9 @@ impl Vit {
         // (257 = 4 x 64 + 1) would run on the slower AVX512-BF16 kernel, so the
         // queries are padded to 8 rows there (rows of the next sample, or
         // spare rows of the buffer: finite values, whose outputs are dropped).
+        let own = self.kernel == KernelPath::AmxBf16 && own_attention(dh);
         let rem = t % QUERY_BLOCK;
-        let tq = if self.kernel == KernelPath::AmxBf16 && rem != 0 && rem < 8 {
+        let tq = if self.kernel == KernelPath::AmxBf16 && !own && rem != 0 && rem < 8 {
             t - rem + 8
         } else {
             t
@@ -395,6 +397,11 @@ impl Vit {
                     };
                     for (j, out) in out.chunks_mut(tq * dh).enumerate() {
                         let c0 = (h0 + j) * dh;
+                        if own {
+                            let m = &qkv_all[base..];
+                            own_head(&m[c0..], &m[d + c0..], &m[2 * d + c0..], 3 * d, t, dh, out);
+                            continue;
+                        }
                         kernels::attention(
                             self.kernel,
                             at(c0),
@@ -541,6 +548,29 @@ impl Block {
             self.fc2.forward(h, rows, xs, true);
         }
     }
+}
+
+/// Whether this CPU runs the ViT's own AMX attention for `dh`-wide heads
+/// (`super::amx_attention`: the keys and values packed once per head, vectorised).
+#[cfg(target_arch = "x86_64")]
+fn own_attention(dh: usize) -> bool {
+    super::amx_attention::supported(dh)
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn own_attention(_: usize) -> bool {
+    false
+}
+
+/// One head on the own AMX attention (`t` queries and keys, row stride `stride`).
+#[cfg(target_arch = "x86_64")]
+fn own_head(q: &[f32], k: &[f32], v: &[f32], stride: usize, t: usize, dh: usize, out: &mut [f32]) {
+    super::amx_attention::head(q, k, v, stride, t, t, dh, out);
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn own_head(_: &[f32], _: &[f32], _: &[f32], _: usize, _: usize, _: usize, _: &mut [f32]) {
+    unreachable!("own_attention is false off x86-64")
 }
 
 /// Run `f` on every item, on the current rayon pool when `threads > 1`.

@@ -12,6 +12,8 @@
 //! # Ok(()) }
 //! ```
 
+#[cfg(target_arch = "x86_64")]
+mod amx_attention;
 pub mod config;
 pub mod forward;
 pub mod interp;

@@ -1,0 +1,462 @@
+//! One attention head on AMX-BF16 tiles, for the ViT's 64-wide heads:
+//! `out = softmax(scale * q k^T) v`, bf16 operands with fp32 accumulation,
+//! softmax in fp32.
+//!
+//! Per head the keys and values are converted and laid out once, vectorised, in
+//! the tile (VNNI) order `tdpbf16ps` reads: `kt` as the `B` operand of `q k^T`
+//! (16-key panels of `dh / 2` input pairs), `vt` as the `B` operand of `p v`
+//! (16-column panels of `keys_p / 2` key pairs). Then per block of 32 queries:
+//! the 32 x keys_p logits (four fp32 tiles per 32 keys, stored straight into the
+//! block's score rows), fp32 softmax over the real keys (padded keys zeroed),
+//! the weights rounded to bf16, and the 32 x dh output in four tiles per 32
+//! columns. Padded query rows are zero and dropped; padded keys are zero in
+//! `kt` and `vt` and excluded from the softmax.
+
+use std::arch::asm;
+use std::arch::x86_64::*;
+use std::cell::RefCell;
+
+use crate::kernels::KernelPath;
+use crate::model::layers::softmax_rows;
+
+/// Whether [`head`] can run: AMX granted to this process, and a head width that
+/// is a multiple of 32 (two 16-wide tile panels, 32-input tile steps).
+pub fn supported(dh: usize) -> bool {
+    dh > 0 && dh.is_multiple_of(32) && dh <= 256 && KernelPath::AmxBf16.available()
+}
+
+#[derive(Default)]
+struct Scratch {
+    q: Vec<u16>,
+    kt: Vec<u32>,
+    vt: Vec<u32>,
+    s: Vec<f32>,
+    p: Vec<u16>,
+    o: Vec<f32>,
+}
+
+thread_local! {
+    static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
+}
+
+fn grow<T: Copy + Default>(v: &mut Vec<T>, len: usize) -> &mut [T] {
+    if v.len() < len {
+        v.resize(len, T::default());
+    }
+    &mut v[..len]
+}
+
+/// The tile configuration (palette 1): eight tiles of 16 rows x 64 bytes.
+#[repr(C, align(64))]
+struct TileConfig {
+    palette: u8,
+    start_row: u8,
+    reserved: [u8; 14],
+    colsb: [u16; 16],
+    rows: [u8; 16],
+}
+
+/// One head: `q` rows `0..rows` and `k`, `v` rows `0..keys` (row stride
+/// `stride`, `dh` columns each) into `out` (`rows x dh`, row-major).
+///
+/// Panics unless [`supported`]`(dh)`, or when a slice is too short.
+#[allow(clippy::too_many_arguments)]
+pub fn head(
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    stride: usize,
+    rows: usize,
+    keys: usize,
+    dh: usize,
+    out: &mut [f32],
+) {
+    assert!(supported(dh), "amx attention: head width {dh}");
+    if rows == 0 {
+        return;
+    }
+    assert!(keys > 0 && stride >= dh);
+    for (m, r) in [(q, rows), (k, keys), (v, keys)] {
+        assert!(
+            m.len() >= (r - 1) * stride + dh,
+            "amx attention: input too short"
+        );
+    }
+    assert!(out.len() >= rows * dh, "amx attention: out too short");
+    let scale = 1.0 / (dh as f32).sqrt();
+    let rows_p = rows.div_ceil(32) * 32;
+    let keys_p = keys.div_ceil(32) * 32;
+    SCRATCH.with(|s| {
+        let mut s = s.borrow_mut();
+        let s = &mut *s;
+        let qb = grow(&mut s.q, rows_p * dh);
+        let kt = grow(&mut s.kt, keys_p * dh / 2);
+        let vt = grow(&mut s.vt, keys_p * dh / 2);
+        let sc = grow(&mut s.s, 32 * keys_p);
+        let pb = grow(&mut s.p, 32 * keys_p);
+        let ob = grow(&mut s.o, rows_p * dh);
+        // SAFETY: `supported` checked AVX512-BF16 and AMX (AMX requires them);
+        // the buffers have the sizes the packers and the tile loop index.
+        unsafe {
+            pack_rows(q, stride, rows, dh, qb);
+            qb[rows * dh..].fill(0);
+            pack_kt(k, stride, keys, keys_p, dh, kt);
+            pack_vt(v, stride, keys, keys_p, dh, vt);
+        }
+        for b0 in (0..rows_p).step_by(32) {
+            // SAFETY: as above; `b0 + 32 <= rows_p`.
+            unsafe { logits(qb, kt, b0, keys_p, dh, sc) };
+            for (srow, prow) in sc.chunks_exact_mut(keys_p).zip(pb.chunks_exact_mut(keys_p)) {
+                srow[..keys].iter_mut().for_each(|x| *x *= scale);
+                softmax_rows(&mut srow[..keys], keys);
+                srow[keys..].fill(0.0);
+                // SAFETY: AVX512-BF16 present; both rows hold `keys_p` values.
+                unsafe { to_bf16(srow, prow) };
+            }
+            // SAFETY: as above.
+            unsafe { weighted(pb, vt, keys_p, dh, &mut ob[b0 * dh..(b0 + 32) * dh]) };
+        }
+        out[..rows * dh].copy_from_slice(&ob[..rows * dh]);
+    });
+}
+
+/// `dst[i] = bf16(src[i])` (round to nearest even), `src.len() == dst.len()`,
+/// a multiple of 16.
+///
+/// # Safety
+/// AVX512F/BW/BF16 available.
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn to_bf16(src: &[f32], dst: &mut [u16]) {
+    assert!(src.len() == dst.len() && src.len().is_multiple_of(16));
+    for (s, d) in src.chunks_exact(16).zip(dst.chunks_exact_mut(16)) {
+        // SAFETY: 16 values in each chunk; unaligned load and store.
+        unsafe {
+            let h = _mm512_cvtneps_pbh(_mm512_loadu_ps(s.as_ptr()));
+            _mm256_storeu_si256(
+                d.as_mut_ptr().cast(),
+                std::mem::transmute::<__m256bh, __m256i>(h),
+            );
+        }
+    }
+}
+
+/// 16 values of `src` (at most 16 read; `n` valid, the rest zero) as 16 bf16
+/// zero-extended to 32-bit lanes.
+///
+/// # Safety
+/// AVX512F/BW/BF16; `src` valid for `n <= 16` reads.
+#[inline(always)]
+unsafe fn bf16_lanes(src: *const f32, n: usize) -> __m512i {
+    let mask: __mmask16 = if n >= 16 {
+        0xFFFF
+    } else {
+        ((1u32 << n) - 1) as u16
+    };
+    // SAFETY: masked lanes are not read.
+    unsafe {
+        let h = _mm512_cvtneps_pbh(_mm512_maskz_loadu_ps(mask, src));
+        _mm512_cvtepu16_epi32(std::mem::transmute::<__m256bh, __m256i>(h))
+    }
+}
+
+/// The `rows` rows of `src` (stride `stride`, `dh` columns) as bf16 rows of `dh`.
+///
+/// # Safety
+/// AVX512F/BW/BF16; `src` holds the rows; `dst.len() >= rows * dh`; `dh % 16 == 0`.
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn pack_rows(src: &[f32], stride: usize, rows: usize, dh: usize, dst: &mut [u16]) {
+    for r in 0..rows {
+        // SAFETY: row `r < rows` of `src` has `dh` values; `dst` row `r` too.
+        unsafe {
+            to_bf16(
+                &src[r * stride..r * stride + dh],
+                &mut dst[r * dh..(r + 1) * dh],
+            )
+        };
+    }
+}
+
+/// Keys as the `B` operand of `q k^T`: 16-key panels, each `dh / 2` rows of 16
+/// (pair of inputs) lanes: `kt[(j / 16 * dh / 2 + p) * 16 + j % 16] =
+/// (bf16 k[j, 2p], bf16 k[j, 2p + 1])`; keys `keys..keys_p` zero.
+///
+/// # Safety
+/// AVX512F/BW/BF16; `k` holds `keys` rows; `kt.len() == keys_p * dh / 2`.
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn pack_kt(k: &[f32], stride: usize, keys: usize, keys_p: usize, dh: usize, kt: &mut [u32]) {
+    let pairs = dh / 2;
+    let mut row = [0u16; 256];
+    for j in 0..keys_p {
+        if j < keys {
+            // SAFETY: key row `j` has `dh <= 256` values.
+            unsafe { to_bf16(&k[j * stride..j * stride + dh], &mut row[..dh]) };
+        } else {
+            row[..dh].fill(0);
+        }
+        let base = (j / 16) * pairs * 16 + j % 16;
+        for p in 0..pairs {
+            kt[base + p * 16] = row[2 * p] as u32 | (row[2 * p + 1] as u32) << 16;
+        }
+    }
+}
+
+/// Values as the `B` operand of `p v`: 16-column panels, each `keys_p / 2` rows
+/// of 16 lanes: `vt[(c / 16 * keys_p / 2 + r) * 16 + c % 16] = (bf16 v[2r, c],
+/// bf16 v[2r + 1, c])`; keys `keys..keys_p` zero.
+///
+/// # Safety
+/// AVX512F/BW/BF16; `v` holds `keys` rows; `vt.len() == keys_p * dh / 2`.
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn pack_vt(v: &[f32], stride: usize, keys: usize, keys_p: usize, dh: usize, vt: &mut [u32]) {
+    let half = keys_p / 2;
+    for r in 0..half {
+        let (a, b) = (2 * r, 2 * r + 1);
+        for c in (0..dh).step_by(16) {
+            // SAFETY: rows `a`, `b` are read only when below `keys`; columns
+            // `c..c + 16 <= dh` of them; the store covers 16 u32 of `vt`
+            // inside its `keys_p * dh / 2` values.
+            unsafe {
+                let lo = if a < keys {
+                    bf16_lanes(v.as_ptr().add(a * stride + c), 16)
+                } else {
+                    _mm512_setzero_si512()
+                };
+                let hi = if b < keys {
+                    bf16_lanes(v.as_ptr().add(b * stride + c), 16)
+                } else {
+                    _mm512_setzero_si512()
+                };
+                let pair = _mm512_or_si512(lo, _mm512_slli_epi32(hi, 16));
+                let at = ((c / 16) * half + r) * 16;
+                _mm512_storeu_si512(vt[at..at + 16].as_mut_ptr().cast(), pair);
+            }
+        }
+    }
+}
+
+fn config() -> TileConfig {
+    let mut c = TileConfig {
+        palette: 1,
+        start_row: 0,
+        reserved: [0; 14],
+        colsb: [0; 16],
+        rows: [0; 16],
+    };
+    for t in 0..8 {
+        c.colsb[t] = 64;
+        c.rows[t] = 16;
+    }
+    c
+}
+
+/// The logits of queries `b0..b0 + 32` against all `keys_p` keys into `s`
+/// (32 x keys_p, fp32, unscaled).
+///
+/// # Safety
+/// AMX enabled; `qb` holds `b0 + 32` rows of `dh` bf16; `kt` is [`pack_kt`]'s
+/// layout for `keys_p` keys; `s.len() == 32 * keys_p`; `dh % 32 == 0`.
+unsafe fn logits(qb: &[u16], kt: &[u32], b0: usize, keys_p: usize, dh: usize, s: &mut [f32]) {
+    assert!(qb.len() >= (b0 + 32) * dh && kt.len() >= keys_p * dh / 2 && s.len() >= 32 * keys_p);
+    let cfg = config();
+    let pairs = dh / 2;
+    // SAFETY: a valid palette-1 configuration, 64-byte aligned. Every tile load
+    // reads 16 rows of 64 bytes: `A` rows `b0..b0 + 32` at byte columns
+    // `64 st .. 64 st + 64 <= 2 dh`; `B` the 1 KiB tile `st` of key panels
+    // `jp, jp + 1 < keys_p / 16`. The stores write 16 rows of 64 bytes at
+    // score columns `32 jb .. 32 jb + 32 <= keys_p` of rows 0..32.
+    unsafe {
+        asm!("ldtilecfg [{}]", in(reg) &cfg, options(nostack, readonly));
+        let a0 = qb.as_ptr().add(b0 * dh);
+        let a1 = a0.add(16 * dh);
+        for jb in 0..keys_p / 32 {
+            asm!(
+                "tilezero tmm0",
+                "tilezero tmm1",
+                "tilezero tmm2",
+                "tilezero tmm3",
+                options(nostack, nomem)
+            );
+            let k0 = kt.as_ptr().add(2 * jb * pairs * 16);
+            let k1 = k0.add(pairs * 16);
+            for st in 0..dh / 32 {
+                asm!(
+                    "tileloadd tmm4, [{a0} + {sa} * 1]",
+                    "tileloadd tmm5, [{a1} + {sa} * 1]",
+                    "tileloadd tmm6, [{b0} + {sb} * 1]",
+                    "tileloadd tmm7, [{b1} + {sb} * 1]",
+                    "tdpbf16ps tmm0, tmm4, tmm6",
+                    "tdpbf16ps tmm1, tmm4, tmm7",
+                    "tdpbf16ps tmm2, tmm5, tmm6",
+                    "tdpbf16ps tmm3, tmm5, tmm7",
+                    a0 = in(reg) a0.add(st * 32),
+                    a1 = in(reg) a1.add(st * 32),
+                    b0 = in(reg) k0.add(st * 256),
+                    b1 = in(reg) k1.add(st * 256),
+                    sa = in(reg) dh * 2,
+                    sb = in(reg) 64usize,
+                    options(nostack, readonly)
+                );
+            }
+            let c = s.as_mut_ptr().add(jb * 32);
+            asm!(
+                "tilestored [{c0} + {ss} * 1], tmm0",
+                "tilestored [{c1} + {ss} * 1], tmm1",
+                "tilestored [{c2} + {ss} * 1], tmm2",
+                "tilestored [{c3} + {ss} * 1], tmm3",
+                c0 = in(reg) c,
+                c1 = in(reg) c.add(16),
+                c2 = in(reg) c.add(16 * keys_p),
+                c3 = in(reg) c.add(16 * keys_p + 16),
+                ss = in(reg) keys_p * 4,
+                options(nostack)
+            );
+        }
+        asm!("tilerelease", options(nostack, nomem));
+    }
+}
+
+/// `o = p v` for one block: `p` 32 x keys_p bf16 weights, `vt` [`pack_vt`]'s
+/// layout, `o` 32 x dh fp32.
+///
+/// # Safety
+/// AMX enabled; `p.len() >= 32 * keys_p`, `vt.len() >= keys_p * dh / 2`,
+/// `o.len() >= 32 * dh`, `dh % 32 == 0`, `keys_p % 32 == 0`.
+unsafe fn weighted(p: &[u16], vt: &[u32], keys_p: usize, dh: usize, o: &mut [f32]) {
+    assert!(p.len() >= 32 * keys_p && vt.len() >= keys_p * dh / 2 && o.len() >= 32 * dh);
+    let cfg = config();
+    let half = keys_p / 2;
+    // SAFETY: as in `logits`: `A` tiles are rows 0..32 of `p` at byte columns
+    // `64 st .. 64 st + 64 <= 2 keys_p`; `B` tiles the 1 KiB tile `st` of value
+    // panels `cp, cp + 1 < dh / 16`; the stores write rows 0..32 of `o` at
+    // columns `32 cb .. 32 cb + 32 <= dh`.
+    unsafe {
+        asm!("ldtilecfg [{}]", in(reg) &cfg, options(nostack, readonly));
+        let a0 = p.as_ptr();
+        let a1 = a0.add(16 * keys_p);
+        for cb in 0..dh / 32 {
+            asm!(
+                "tilezero tmm0",
+                "tilezero tmm1",
+                "tilezero tmm2",
+                "tilezero tmm3",
+                options(nostack, nomem)
+            );
+            let v0 = vt.as_ptr().add(2 * cb * half * 16);
+            let v1 = v0.add(half * 16);
+            for st in 0..keys_p / 32 {
+                asm!(
+                    "tileloadd tmm4, [{a0} + {sa} * 1]",
+                    "tileloadd tmm5, [{a1} + {sa} * 1]",
+                    "tileloadd tmm6, [{b0} + {sb} * 1]",
+                    "tileloadd tmm7, [{b1} + {sb} * 1]",
+                    "tdpbf16ps tmm0, tmm4, tmm6",
+                    "tdpbf16ps tmm1, tmm4, tmm7",
+                    "tdpbf16ps tmm2, tmm5, tmm6",
+                    "tdpbf16ps tmm3, tmm5, tmm7",
+                    a0 = in(reg) a0.add(st * 32),
+                    a1 = in(reg) a1.add(st * 32),
+                    b0 = in(reg) v0.add(st * 256),
+                    b1 = in(reg) v1.add(st * 256),
+                    sa = in(reg) keys_p * 2,
+                    sb = in(reg) 64usize,
+                    options(nostack, readonly)
+                );
+            }
+            let c = o.as_mut_ptr().add(cb * 32);
+            asm!(
+                "tilestored [{c0} + {ss} * 1], tmm0",
+                "tilestored [{c1} + {ss} * 1], tmm1",
+                "tilestored [{c2} + {ss} * 1], tmm2",
+                "tilestored [{c3} + {ss} * 1], tmm3",
+                c0 = in(reg) c,
+                c1 = in(reg) c.add(16),
+                c2 = in(reg) c.add(16 * dh),
+                c3 = in(reg) c.add(16 * dh + 16),
+                ss = in(reg) dh * 4,
+                options(nostack)
+            );
+        }
+        asm!("tilerelease", options(nostack, nomem));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn values(len: usize, seed: u64) -> Vec<f32> {
+        let mut s = seed;
+        (0..len)
+            .map(|_| {
+                s = s
+                    .wrapping_mul(6_364_136_223_846_793_005)
+                    .wrapping_add(1_442_695_040_888_963_407);
+                ((s >> 40) as f32 / (1u64 << 24) as f32) * 4.0 - 2.0
+            })
+            .collect()
+    }
+
+    /// fp64 reference of one head.
+    fn reference(
+        q: &[f32],
+        k: &[f32],
+        v: &[f32],
+        stride: usize,
+        rows: usize,
+        keys: usize,
+        dh: usize,
+    ) -> Vec<f64> {
+        let scale = 1.0 / (dh as f64).sqrt();
+        let mut out = vec![0.0; rows * dh];
+        for i in 0..rows {
+            let logits: Vec<f64> = (0..keys)
+                .map(|j| {
+                    (0..dh)
+                        .map(|c| q[i * stride + c] as f64 * k[j * stride + c] as f64)
+                        .sum::<f64>()
+                        * scale
+                })
+                .collect();
+            let m = logits.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+            let e: Vec<f64> = logits.iter().map(|l| (l - m).exp()).collect();
+            let sum: f64 = e.iter().sum();
+            for c in 0..dh {
+                out[i * dh + c] = (0..keys)
+                    .map(|j| e[j] / sum * v[j * stride + c] as f64)
+                    .sum();
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn matches_the_fp64_reference() {
+        if !supported(64) {
+            return;
+        }
+        for (rows, keys, dh, stride) in [
+            (257, 257, 64, 192),
+            (50, 37, 64, 64),
+            (5, 70, 32, 40),
+            (33, 1, 96, 96),
+        ] {
+            let q = values(rows * stride, 1 + rows as u64);
+            let k = values(keys * stride, 2 + keys as u64);
+            let v = values(keys * stride, 3 + dh as u64);
+            let mut out = vec![f32::NAN; rows * dh];
+            head(&q, &k, &v, stride, rows, keys, dh, &mut out);
+            let want = reference(&q, &k, &v, stride, rows, keys, dh);
+            let num: f64 = out
+                .iter()
+                .zip(&want)
+                .map(|(a, b)| (*a as f64 - b).powi(2))
+                .sum();
+            let den: f64 = want.iter().map(|b| b * b).sum();
+            let rel = (num / den).sqrt();
+            assert!(
+                rel < 1e-2,
+                "{rows}x{keys} dh {dh}: relative error {rel:.2e}"
+            );
+        }
+    }
+}
