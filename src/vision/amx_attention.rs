@@ -17,7 +17,6 @@ use std::arch::x86_64::*;
 use std::cell::RefCell;
 
 use crate::kernels::KernelPath;
-use crate::model::layers::softmax_rows;
 
 /// Whether [`head`] can run: AMX granted to this process, and a head width that
 /// is a multiple of 32 (two 16-wide tile panels, 32-input tile steps).
@@ -107,11 +106,9 @@ pub fn head(
             // SAFETY: as above; `b0 + 32 <= rows_p`.
             unsafe { logits(qb, kt, b0, keys_p, dh, sc) };
             for (srow, prow) in sc.chunks_exact_mut(keys_p).zip(pb.chunks_exact_mut(keys_p)) {
-                srow[..keys].iter_mut().for_each(|x| *x *= scale);
-                softmax_rows(&mut srow[..keys], keys);
-                srow[keys..].fill(0.0);
-                // SAFETY: AVX512-BF16 present; both rows hold `keys_p` values.
-                unsafe { to_bf16(srow, prow) };
+                // SAFETY: AVX512-BF16 present; both rows hold `keys_p >= keys`
+                // values, `keys_p % 16 == 0`.
+                unsafe { softmax_to_bf16(srow, keys, scale, prow) };
             }
             // SAFETY: as above.
             unsafe { weighted(pb, vt, keys_p, dh, &mut ob[b0 * dh..(b0 + 32) * dh]) };
@@ -134,6 +131,85 @@ unsafe fn to_bf16(src: &[f32], dst: &mut [u16]) {
             let h = _mm512_cvtneps_pbh(_mm512_loadu_ps(s.as_ptr()));
             _mm256_storeu_si256(
                 d.as_mut_ptr().cast(),
+                std::mem::transmute::<__m256bh, __m256i>(h),
+            );
+        }
+    }
+}
+
+/// `exp(x)` for `x <= 0`, 0 below -60: `2^n * p(r)` with `x = n ln 2 + r`,
+/// `|r| <= ln 2 / 2`, `p` the degree-7 Taylor polynomial (relative error < 3e-7).
+///
+/// # Safety
+/// AVX-512F available.
+#[inline(always)]
+unsafe fn exp_neg(x: __m512) -> __m512 {
+    let flush = _mm512_cmp_ps_mask(x, _mm512_set1_ps(-60.0), _CMP_LT_OQ);
+    let n = _mm512_roundscale_ps(
+        _mm512_mul_ps(x, _mm512_set1_ps(std::f32::consts::LOG2_E)),
+        _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC,
+    );
+    let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693_359_4), x);
+    let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(-2.121_944_4e-4), r);
+    let mut p = _mm512_set1_ps(1.0 / 5040.0);
+    for c in [
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ] {
+        p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(c));
+    }
+    _mm512_maskz_mov_ps(!flush, _mm512_scalef_ps(p, n))
+}
+
+/// `p = bf16(softmax(scale * s[..keys]))`, zero at the padded keys
+/// `keys..s.len()`; `s` is overwritten with the unnormalised weights.
+///
+/// # Safety
+/// AVX512F/BW/BF16; `s.len() == p.len()`, a multiple of 16, `>= keys >= 1`.
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn softmax_to_bf16(s: &mut [f32], keys: usize, scale: f32, p: &mut [u16]) {
+    assert!(s.len() == p.len() && s.len().is_multiple_of(16) && (1..=s.len()).contains(&keys));
+    let len = s.len();
+    let lanes = |j: usize| -> __mmask16 {
+        let n = keys.saturating_sub(j).min(16);
+        if n == 16 {
+            0xFFFF
+        } else {
+            ((1u32 << n) - 1) as u16
+        }
+    };
+    let ptr = s.as_mut_ptr();
+    // SAFETY (all blocks): `j + 16 <= len` for every vector; lanes at or past
+    // `keys` are masked out of the loads (not read) or set to zero.
+    let mut mx = _mm512_set1_ps(f32::NEG_INFINITY);
+    for j in (0..len).step_by(16) {
+        let v = unsafe { _mm512_mask_loadu_ps(mx, lanes(j), ptr.add(j)) };
+        mx = _mm512_max_ps(mx, v);
+    }
+    let m = _mm512_set1_ps(_mm512_reduce_max_ps(mx));
+    let sc = _mm512_set1_ps(scale);
+    let mut sum = _mm512_setzero_ps();
+    for j in (0..len).step_by(16) {
+        let mask = lanes(j);
+        unsafe {
+            let v = _mm512_maskz_loadu_ps(mask, ptr.add(j));
+            let e = _mm512_maskz_mov_ps(mask, exp_neg(_mm512_mul_ps(_mm512_sub_ps(v, m), sc)));
+            sum = _mm512_add_ps(sum, e);
+            _mm512_storeu_ps(ptr.add(j), e);
+        }
+    }
+    let inv = _mm512_set1_ps(1.0 / _mm512_reduce_add_ps(sum));
+    for j in (0..len).step_by(16) {
+        unsafe {
+            let e = _mm512_mul_ps(_mm512_loadu_ps(ptr.add(j)), inv);
+            let h = _mm512_cvtneps_pbh(e);
+            _mm256_storeu_si256(
+                p.as_mut_ptr().add(j).cast(),
                 std::mem::transmute::<__m256bh, __m256i>(h),
             );
         }
