@@ -1,6 +1,8 @@
 """Decoder benchmark: Rust zerotouch.ContactDecoder vs its peers.
 
-Peers: eager PyTorch (the ``zerotouch.nn`` twin: fused projections and
+zerotouch runs in fp32 (``zerotouch-fp32``), in bf16 on the fastest path
+(``zerotouch-bf16``: AMX where the CPU and OS allow) and, when the CPU has it, in
+bf16 forced onto the AVX512-BF16 path (``zerotouch-avx512-bf16``). Peers: eager PyTorch (the ``zerotouch.nn`` twin: fused projections and
 ``F.scaled_dot_product_attention``), ONNX Runtime and OpenVINO (fp32 and bf16
 ``INFERENCE_PRECISION_HINT``), the last two on the ONNX export of the twin. All run
 the same random-weight default model (variant "full", dim 256, depth 4, heads 8,
@@ -13,6 +15,7 @@ peak, checkpoint load time, and peak memory at batch 64 (each runtime in its own
 subprocess; ``--no-memory`` skips that part).
 
     python benches/decoder.py [--threads T] [--tokens 256] [--repeats 30] [--no-memory]
+        [--runtimes zerotouch-bf16 openvino-bf16 ...]
 
 Build the extension in release mode first (``maturin develop --release``).
 """
@@ -29,12 +32,20 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
-RUNTIMES = ("rust", "torch", "onnxruntime", "openvino-fp32", "openvino-bf16")
+RUNTIMES = ("zerotouch-fp32", "zerotouch-bf16", "zerotouch-avx512-bf16", "torch", "onnxruntime",
+            "openvino-fp32", "openvino-bf16")
+#: zerotouch runtimes: ContactDecoder.load keywords.
+ZEROTOUCH = {
+    "zerotouch-fp32": {"precision": "fp32"},
+    "zerotouch-bf16": {"precision": "bf16"},
+    "zerotouch-avx512-bf16": {"precision": "bf16", "kernel": "avx512-bf16"},
+}
 
 
 # ----------------------------------------------------------------------------- model
@@ -117,10 +128,10 @@ def flops(b: int, n: int, dv: int = 384, d: int = 256, depth: int = 4, grid: int
 # ----------------------------------------------------------------------------- runtimes
 def load_runtime(name: str, ckpt: Path, onnx_path: Path, threads: int) -> Callable:
     """Return predict(visual, gripper, gravity) for one runtime, threads fixed to T."""
-    if name == "rust":
+    if name in ZEROTOUCH:
         import zerotouch
 
-        dec = _load_rust(zerotouch, ckpt, threads)
+        dec = zerotouch.ContactDecoder.load(str(ckpt), num_threads=threads, **ZEROTOUCH[name])
         return lambda v, g, gr: dec.predict(v, g, gr)
     if name == "torch":
         import torch
@@ -163,9 +174,27 @@ def load_runtime(name: str, ckpt: Path, onnx_path: Path, threads: int) -> Callab
     return lambda v, g, gr: sess.run(None, {"visual": v, "gripper": g, "gravity": gr})
 
 
-def _load_rust(zerotouch: Any, ckpt: Path, threads: int) -> Any:
-    """Load the Rust decoder with T threads."""
-    return zerotouch.ContactDecoder.load(str(ckpt), num_threads=threads)
+def available_runtimes(zerotouch: Any, wanted: list[str]) -> tuple[list[str], dict[str, str]]:
+    """The runtimes of ``wanted`` this build and CPU can run, and the kernel path
+    of each zerotouch runtime."""
+    kernels: dict[str, str] = {}
+    out = []
+    for r in wanted:
+        if r in ZEROTOUCH:
+            if not hasattr(zerotouch, "ContactDecoder"):
+                continue
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("error", RuntimeWarning)  # no bf16: skip the row
+                    dec = zerotouch.ContactDecoder.load(_CKPT, num_threads=1, **ZEROTOUCH[r])
+            except (zerotouch.InvalidInputError, RuntimeWarning):
+                continue
+            kernels[r] = dec.kernel
+        out.append(r)
+    return out, kernels
+
+
+_CKPT = ""
 
 
 def median_ms(fn: Callable, args: tuple, repeats: int, warmup: int) -> float:
@@ -235,6 +264,22 @@ def memory_child(name: str, ckpt: Path, onnx_path: Path, threads: int, batch: in
 
 
 # ----------------------------------------------------------------------------- peak
+def cpu_bf16_flags() -> str:
+    """The CPU's bf16-related flags (from /proc/cpuinfo)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((line for line in f if line.startswith("flags")), "").split()
+    except OSError:
+        return "unknown"
+    have = [f for f in ("avx512f", "avx512_bf16", "amx_tile", "amx_bf16") if f in flags]
+    return " ".join(have) or "none"
+
+
+def _wrench(out: Any) -> np.ndarray:
+    w = out[2] if isinstance(out, list) else out.wrench
+    return w.numpy() if hasattr(w, "numpy") else np.asarray(w)
+
+
 def cpu_peak_gflops(threads: int) -> tuple[float, str]:
     """Theoretical fp32 FMA peak from lscpu, with its formula.
 
@@ -282,6 +327,7 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=5)
     ap.add_argument("--memory-batch", type=int, default=64)
     ap.add_argument("--no-memory", action="store_true", help="skip load time and memory")
+    ap.add_argument("--runtimes", nargs="+", default=list(RUNTIMES), choices=RUNTIMES)
     ap.add_argument("--_memory-child", dest="memory_child", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--_ckpt", dest="ckpt", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--_onnx", dest="onnx", default=None, help=argparse.SUPPRESS)
@@ -296,28 +342,30 @@ def main() -> None:
 
     import zerotouch
 
-    runtimes = [r for r in RUNTIMES if r != "rust" or hasattr(zerotouch, "ContactDecoder")]
-    if "rust" not in runtimes:
-        print("zerotouch.ContactDecoder is not available: benchmarking the peers only.\n")
     tmp = Path(tempfile.mkdtemp(prefix="zt-bench-"))
     ckpt, onnx_path = tmp / "decoder.safetensors", tmp / "decoder.onnx"
     make_model(ckpt, onnx_path, args.tokens)
+    global _CKPT
+    _CKPT = str(ckpt)
+    runtimes, kernels = available_runtimes(zerotouch, args.runtimes)
+    if not kernels:
+        print("zerotouch.ContactDecoder is not available: benchmarking the peers only.\n")
     print(f"threads T = {t}, visual tokens N = {args.tokens}, default config (variant full), "
-          f"torch {torch.__version__}, repeats {args.repeats} (median)\n")
+          f"torch {torch.__version__}, repeats {args.repeats} (median)")
+    print("zerotouch kernel paths: " + ", ".join(f"{r} = {k}" for r, k in kernels.items()))
+    print(f"CPU bf16 flags: {cpu_bf16_flags()}\n")
 
     fns = {r: load_runtime(r, ckpt, onnx_path, t) for r in runtimes}
     # outputs agree (sanity: same model everywhere)
     v, g, gr = inputs(2, args.tokens, seed=3)
-    ref = fns["torch"](v, g, gr).wrench.numpy()
+    ref_name = "torch" if "torch" in fns else runtimes[0]
+    ref = _wrench(fns[ref_name](v, g, gr))
     errors: dict[str, float] = {}
     for r in runtimes:
-        out = fns[r](v, g, gr)
-        w = out[2] if isinstance(out, list) else out.wrench
-        w = w.numpy() if hasattr(w, "numpy") else np.asarray(w)
-        errors[r] = float(np.max(np.abs(w - ref)))
+        errors[r] = float(np.max(np.abs(_wrench(fns[r](v, g, gr)) - ref)))
         if not r.endswith("bf16"):
-            assert errors[r] < 1e-3, f"{r} disagrees with torch by {errors[r]}"
-    print("max |wrench - torch wrench| (N, batch 2): "
+            assert errors[r] < 1e-3, f"{r} disagrees with {ref_name} by {errors[r]}"
+    print(f"max |wrench - {ref_name} wrench| (N, batch 2): "
           + ", ".join(f"{r} {e:.2g}" for r, e in errors.items()) + "\n")
 
     lat: dict[tuple[str, int], float] = {}
@@ -338,17 +386,30 @@ def main() -> None:
 
     peak, formula = cpu_peak_gflops(t)
     gemm = gemm_gflops(t)
-    print("| runtime | batch | median ms | ms / sample | GFLOPS | % FMA peak | % GEMM peak |"
-          " speedup vs torch | speedup vs ORT | speedup vs OpenVINO bf16 |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    peers = [p for p in ("torch", "onnxruntime", "openvino-fp32", "openvino-bf16") if p in runtimes]
+    print("| runtime | batch | median ms | ms / sample | GFLOPS | % FMA peak | % GEMM peak | "
+          + " | ".join(f"speed-up vs {p}" for p in peers) + " |")
+    print("|---|---:|---:|---:|---:|---:|---:|" + "---:|" * len(peers))
     for b in args.batches:
         f = flops(b, args.tokens)
         for r in runtimes:
             ms = lat[(r, b)]
             gf = f / (ms * 1e-3) / 1e9
+            ratios = " | ".join(f"{lat[(p, b)] / ms:.2f}x" for p in peers)
             print(f"| {r} | {b} | {ms:.2f} | {ms / b:.2f} | {gf:.1f} | {100 * gf / peak:.0f}% | "
-                  f"{100 * gf / gemm:.0f}% | {lat[('torch', b)] / ms:.2f}x | "
-                  f"{lat[('onnxruntime', b)] / ms:.2f}x | {lat[('openvino-bf16', b)] / ms:.2f}x |")
+                  f"{100 * gf / gemm:.0f}% | {ratios} |")
+    goals = [("zerotouch-bf16", "openvino-bf16", 1.2), ("zerotouch-avx512-bf16", "zerotouch-fp32", 1.0),
+             ("zerotouch-fp32", "openvino-fp32", 1.2), ("zerotouch-fp32", "torch", 1.5),
+             ("zerotouch-fp32", "onnxruntime", 1.0), ("zerotouch-bf16", "onnxruntime", 1.0)]
+    print("\n| goal | " + " | ".join(f"batch {b}" for b in args.batches) + " |")
+    print("|---|" + "---:|" * len(args.batches))
+    for a, p, want in goals:
+        if a in runtimes and p in runtimes:
+            cells = []
+            for b in args.batches:
+                x = lat[(p, b)] / lat[(a, b)]
+                cells.append(f"{x:.2f}x {'ok' if x >= want else 'MISSED'}")
+            print(f"| {a} >= {want}x {p} | " + " | ".join(cells) + " |")
     print(f"\nFLOPs per sample (analytic, GEMMs): {flops(1, args.tokens) / 1e9:.2f} GFLOP. "
           f"fp32 FMA peak {peak:.0f} GFLOPS = {formula}; practical peak "
           f"(2048^3 torch GEMM, T threads) {gemm:.0f} GFLOPS.\n")

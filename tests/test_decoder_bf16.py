@@ -24,18 +24,13 @@ def _cpu_has_bf16() -> bool:
 
 
 # tactile_map's wrench and F* read the mean of the 432 query tokens: with random
-# weights the samples differ little after that mean, while the bf16 rounding of
-# the shared weights does not average out (measured: F* error 0.0081 against a
-# gate of 0.0053). A known gap, kept visible: strict, so a fix must remove it.
-KNOWN_GAPS = {("tactile_map", "default")}
-
-
+# weights the samples differ little after that mean, and the bf16 rounding of the
+# shared weights does not average out over the tokens (uncompensated: F* error
+# 0.0081 against a gate of 0.0053). The bf16 products therefore compensate the
+# weights' rounding for the rows' mean and, exactly, for the last row (the wrench
+# token); see zerotouch::kernels::PackedWeight::from_weight_t_compensated.
 def _cases() -> list:
-    return [
-        pytest.param(v, s, marks=pytest.mark.xfail(strict=True, reason="bf16 gate gap, see above"))
-        if (v, s) in KNOWN_GAPS else pytest.param(v, s)
-        for s in ["default", "odd3"] for v in VARIANTS
-    ]
+    return [pytest.param(v, s) for s in ["default", "odd3"] for v in VARIANTS]
 
 
 @pytest.mark.parametrize(("variant", "sizes"), _cases())

@@ -211,6 +211,7 @@ class ContactDecoder:
         *,
         num_threads: int | None = None,
         precision: str = "fp32",
+        kernel: str | None = None,
     ) -> ContactDecoder: ...
     @property
     def kernel(self) -> str: ...

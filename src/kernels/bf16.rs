@@ -35,6 +35,46 @@ pub fn convert_row(src: &[f32], dst: &mut [u16]) {
     dst[src.len()..].fill(0);
 }
 
+/// [`convert_row`], also adding `src` into `sum` (`sum.len() >= src.len()`).
+pub fn convert_row_sum(src: &[f32], dst: &mut [u16], sum: &mut [f32]) {
+    assert!(dst.len() >= src.len() && sum.len() >= src.len());
+    #[cfg(target_arch = "x86_64")]
+    if super::avx512::bf16_available() {
+        // SAFETY: the CPU supports avx512f/bw/bf16 (checked just above), and
+        // `dst` and `sum` are at least as long as `src` (asserted).
+        unsafe {
+            convert_row_avx512(src, dst);
+            add_row_avx512(src, sum);
+        }
+        return;
+    }
+    convert_row(src, dst);
+    for (s, v) in sum.iter_mut().zip(src) {
+        *s += *v;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn add_row_avx512(src: &[f32], sum: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let n = src.len();
+    let mut i = 0;
+    while i < n {
+        let rest = (n - i).min(16);
+        let mask: __mmask16 = ((1u32 << rest) - 1) as __mmask16;
+        // SAFETY: lanes `i .. i + rest` are inside `src` and `sum`
+        // (`sum.len() >= src.len()`, checked by the caller); masked lanes are
+        // not accessed.
+        unsafe {
+            let v = _mm512_maskz_loadu_ps(mask, src.as_ptr().add(i));
+            let s = _mm512_maskz_loadu_ps(mask, sum.as_ptr().add(i));
+            _mm512_mask_storeu_ps(sum.as_mut_ptr().add(i), mask, _mm512_add_ps(s, v));
+        }
+        i += 16;
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
 unsafe fn convert_row_avx512(src: &[f32], dst: &mut [u16]) {

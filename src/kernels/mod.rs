@@ -86,6 +86,11 @@ impl KernelPath {
         }
     }
 
+    /// The path named `name` (as [`KernelPath::as_str`] spells it).
+    pub fn parse(name: &str) -> Option<KernelPath> {
+        KernelPath::ALL.into_iter().find(|p| p.as_str() == name)
+    }
+
     /// Whether the path rounds operands to bf16.
     pub fn is_bf16(self) -> bool {
         matches!(self, KernelPath::AmxBf16 | KernelPath::Avx512Bf16)

@@ -42,6 +42,9 @@ pub struct PackedWeight {
     k: usize,
     n: usize,
     data: Data,
+    /// bf16 paths with rounding compensation: `bf16(W - bf16(W))`, packed like
+    /// the weight (see [`PackedWeight::from_weight_t_compensated`]).
+    residual: Option<Vec<u16>>,
 }
 
 impl PackedWeight {
@@ -52,6 +55,7 @@ impl PackedWeight {
             k: 0,
             n: 0,
             data: Data::WeightT(Vec::new()),
+            residual: None,
         };
         w.build(0, 0, |_, _| 0.0);
         w
@@ -86,6 +90,44 @@ impl PackedWeight {
         w
     }
 
+    /// Like [`PackedWeight::from_weight_t`], and on the bf16 paths also keep
+    /// the weight's rounding error `W - bf16(W)` (itself in bf16). Each product
+    /// then adds `alpha * mean_rows(x) (W - bf16(W))^T` to every output row: the
+    /// part of the weight-rounding error that is common to all rows (the rows'
+    /// mean) is removed, at the cost of one extra row through the product. It
+    /// matters for outputs that average many rows (a mean over tokens), where
+    /// the activation-rounding errors average out but the shared weight's do
+    /// not. The last row of each product is compensated exactly (with its own
+    /// row instead of the mean, and for its own bf16 rounding too: two more
+    /// one-row products), for a distinguished token read on its own (the
+    /// decoder's wrench token comes last). On the fp32 paths this is
+    /// [`PackedWeight::from_weight_t`].
+    pub fn from_weight_t_compensated(
+        weight_t: &[f32],
+        inputs: usize,
+        outputs: usize,
+        ld: usize,
+        path: KernelPath,
+    ) -> PackedWeight {
+        let mut w = PackedWeight::from_weight_t(weight_t, inputs, outputs, ld, path);
+        if path.is_bf16() {
+            let mut lo = PackedWeight::empty(path);
+            lo.build(inputs, outputs, |j, p| {
+                let v = weight_t[p * ld + j];
+                v - bf16::bf16_to_f32(bf16::f32_to_bf16(v))
+            });
+            if let Data::Bf16(v) = lo.data {
+                w.residual = Some(v);
+            }
+        }
+        w
+    }
+
+    /// Whether products on this weight compensate its bf16 rounding.
+    pub fn is_compensated(&self) -> bool {
+        self.residual.is_some()
+    }
+
     /// Re-pack in place (reusing the allocation) from `W^T` (`inputs x outputs`,
     /// row stride `ld`): the keys or values of an attention head.
     pub fn repack_weight_t(&mut self, weight_t: &[f32], inputs: usize, outputs: usize, ld: usize) {
@@ -95,6 +137,10 @@ impl PackedWeight {
                 weight_t.len() >= (inputs - 1) * ld + outputs,
                 "repack: W^T too short"
             );
+        }
+        self.residual = None;
+        if self.path.is_bf16() {
+            return self.build_bf16_t(weight_t, inputs, outputs, ld);
         }
         self.build(inputs, outputs, |j, p| weight_t[p * ld + j]);
     }
@@ -108,7 +154,77 @@ impl PackedWeight {
                 "repack: W too short"
             );
         }
+        self.residual = None;
+        if self.path.is_bf16() {
+            return self.build_bf16_w(weight, outputs, inputs, ld);
+        }
         self.build(inputs, outputs, |j, p| weight[j * ld + p]);
+    }
+
+    /// The bf16 buffer, cleared and zero-filled to `len` (reusing the allocation).
+    fn bf16_buffer(&mut self, k: usize, n: usize, len: usize) -> Vec<u16> {
+        assert!(
+            self.path.available(),
+            "kernel path {} is not available on this CPU",
+            self.path
+        );
+        self.k = k;
+        self.n = n;
+        let mut v = match std::mem::replace(&mut self.data, Data::WeightT(Vec::new())) {
+            Data::Bf16(v) => v,
+            _ => Vec::new(),
+        };
+        v.clear();
+        v.resize(len, 0);
+        v
+    }
+
+    /// bf16 packing from `W` rows (`n` rows of `k`, stride `ld`): each row is
+    /// converted at once (vector rounding), then its input pairs are placed.
+    fn build_bf16_w(&mut self, w: &[f32], n: usize, k: usize, ld: usize) {
+        let (kp, np) = (round_up(k, KB), round_up(n, NR));
+        let mut v = self.bf16_buffer(k, n, np * kp);
+        ROW_BF16.with(|row| {
+            let mut row = row.borrow_mut();
+            row.clear();
+            row.resize(kp, 0);
+            for j in 0..n {
+                bf16::convert_row(&w[j * ld..j * ld + k], &mut row[..kp]);
+                let base = (j / 16) * kp * 16 + (j % 16) * 2;
+                for (q, pair) in row.chunks_exact(2).enumerate() {
+                    v[base + q * 32] = pair[0];
+                    v[base + q * 32 + 1] = pair[1];
+                }
+            }
+        });
+        self.data = Data::Bf16(v);
+    }
+
+    /// bf16 packing from `W^T` rows (`k` rows of `n`, stride `ld`): two rows
+    /// (an input pair) are converted at once and interleaved.
+    fn build_bf16_t(&mut self, wt: &[f32], k: usize, n: usize, ld: usize) {
+        let (kp, np) = (round_up(k, KB), round_up(n, NR));
+        let mut v = self.bf16_buffer(k, n, np * kp);
+        ROW_BF16.with(|row| {
+            let mut row = row.borrow_mut();
+            row.clear();
+            row.resize(2 * np, 0);
+            let (a, b) = row.split_at_mut(np);
+            for p in (0..k).step_by(2) {
+                bf16::convert_row(&wt[p * ld..p * ld + n], a);
+                if p + 1 < k {
+                    bf16::convert_row(&wt[(p + 1) * ld..(p + 1) * ld + n], b);
+                } else {
+                    b.fill(0);
+                }
+                for j in 0..n {
+                    let at = (j / 16) * kp * 16 + (p / 2) * 32 + (j % 16) * 2;
+                    v[at] = a[j];
+                    v[at + 1] = b[j];
+                }
+            }
+        });
+        self.data = Data::Bf16(v);
     }
 
     fn build(&mut self, k: usize, n: usize, get: impl Fn(usize, usize) -> f32) {
@@ -190,6 +306,12 @@ fn take_f32(data: Data) -> Vec<f32> {
 thread_local! {
     /// The bf16 copy of the activations of the current product.
     static A_BF16: RefCell<Vec<u16>> = const { RefCell::new(Vec::new()) };
+    /// One converted row (packing).
+    static ROW_BF16: RefCell<Vec<u16>> = const { RefCell::new(Vec::new()) };
+    /// Rounding compensation: the rows' column sums, their mean in bf16 and the
+    /// corrected bias.
+    static COMPENSATION: RefCell<(Vec<f32>, Vec<u16>, Vec<f32>)> =
+        const { RefCell::new((Vec::new(), Vec::new(), Vec::new())) };
 }
 
 /// Rows below which the AVX512-BF16 kernel beats AMX's tile set-up.
@@ -217,27 +339,142 @@ pub(crate) fn run(w: &PackedWeight, g: Gemm<'_>, out: &mut [f32]) {
                     buf.resize(mp * kp, 0);
                 }
                 let a = &mut buf[..mp * kp];
-                for (i, row) in a.chunks_exact_mut(kp).enumerate() {
-                    if i < m {
-                        bf16::convert_row(&g.x[i * g.lda..i * g.lda + k], row);
-                    } else {
-                        row.fill(0);
+                let Some(residual) = &w.residual else {
+                    for (i, row) in a.chunks_exact_mut(kp).enumerate() {
+                        if i < m {
+                            bf16::convert_row(&g.x[i * g.lda..i * g.lda + k], row);
+                        } else {
+                            row.fill(0);
+                        }
                     }
-                }
-                if use_amx {
-                    assert!(amx::available());
-                    // SAFETY: AMX is enabled for this process (asserted); `a`
-                    // holds `mp = round_up(m, 32)` rows of `kp` bf16, the panels
-                    // `round_up(n, 32)` x `kp`, and `gemm` checked `out`/`bias`.
-                    unsafe { amx::gemm_bf16(panels, a, kp, n, g, out) }
-                } else {
-                    assert!(avx512::bf16_available());
-                    // SAFETY: the CPU supports AVX512-BF16 (asserted); `a` holds
-                    // `m` rows of `kp` bf16 and the panels match `k`, `n`.
-                    unsafe { avx512::gemm_bf16(panels, a, k, kp, n, g, out) }
-                }
+                    return bf16_product(w.path, panels, a, k, kp, n, use_amx, g, out);
+                };
+                COMPENSATION.with(|c| {
+                    let mut c = c.borrow_mut();
+                    let (sum, mean, bias) = &mut *c;
+                    sum.clear();
+                    sum.resize(k, 0.0);
+                    for (i, row) in a.chunks_exact_mut(kp).enumerate() {
+                        if i < m {
+                            bf16::convert_row_sum(&g.x[i * g.lda..i * g.lda + k], row, sum);
+                        } else {
+                            row.fill(0);
+                        }
+                    }
+                    let inv = 1.0 / m as f32;
+                    sum.iter_mut().for_each(|s| *s *= inv);
+                    mean.clear();
+                    mean.resize(kp, 0);
+                    bf16::convert_row(sum, mean);
+                    bias.clear();
+                    bias.resize(n, 0.0);
+                    // bias' = alpha * mean (W - bf16(W))^T + bias: one row on
+                    // the AVX512-BF16 kernel.
+                    let row = Gemm {
+                        x: &[],
+                        lda: k,
+                        m: 1,
+                        alpha: g.alpha,
+                        bias: g.bias,
+                        ldc: n,
+                        accumulate: false,
+                    };
+                    bf16_product(
+                        KernelPath::Avx512Bf16,
+                        residual,
+                        mean,
+                        k,
+                        kp,
+                        n,
+                        false,
+                        row,
+                        bias,
+                    );
+                    let g = Gemm {
+                        bias: Some(&bias[..]),
+                        ..g
+                    };
+                    bf16_product(w.path, panels, a, k, kp, n, use_amx, g, out);
+                    // The last row (a distinguished token, e.g. a class or
+                    // wrench token appended after the others) is compensated
+                    // exactly: out[m-1] += alpha (x[m-1] - mean) (W - bf16(W))^T.
+                    let last = &g.x[(m - 1) * g.lda..(m - 1) * g.lda + k];
+                    let row = Gemm {
+                        x: &[],
+                        lda: k,
+                        m: 1,
+                        alpha: g.alpha,
+                        bias: None,
+                        ldc: n,
+                        accumulate: true,
+                    };
+                    let out_last = &mut out[(m - 1) * g.ldc..(m - 1) * g.ldc + n];
+                    if m > 1 {
+                        sum.iter_mut().zip(last).for_each(|(s, x)| *s = x - *s);
+                        bf16::convert_row(sum, mean);
+                        bf16_product(
+                            KernelPath::Avx512Bf16,
+                            residual,
+                            mean,
+                            k,
+                            kp,
+                            n,
+                            false,
+                            row,
+                            out_last,
+                        );
+                    }
+                    // ... and for its own rounding: out[m-1] += alpha (x - bf16(x)) bf16(W)^T.
+                    let last_bf16 = &a[(m - 1) * kp..(m - 1) * kp + k];
+                    sum.iter_mut()
+                        .zip(last)
+                        .zip(last_bf16)
+                        .for_each(|((s, x), h)| *s = x - bf16::bf16_to_f32(*h));
+                    bf16::convert_row(sum, mean);
+                    bf16_product(
+                        KernelPath::Avx512Bf16,
+                        panels,
+                        mean,
+                        k,
+                        kp,
+                        n,
+                        false,
+                        row,
+                        out_last,
+                    );
+                })
             });
         }
+    }
+}
+
+/// One bf16 product of the converted rows `a` (`mp` x `kp`) with `panels`.
+#[allow(clippy::too_many_arguments)]
+fn bf16_product(
+    path: KernelPath,
+    panels: &[u16],
+    a: &[u16],
+    k: usize,
+    kp: usize,
+    n: usize,
+    use_amx: bool,
+    g: Gemm<'_>,
+    out: &mut [f32],
+) {
+    if use_amx {
+        assert!(path == KernelPath::AmxBf16 && amx::available());
+        // SAFETY: AMX is enabled for this process (asserted); `a` holds
+        // `mp = round_up(m, 32)` rows of `kp` bf16, the panels
+        // `round_up(n, 32)` x `kp`, and `gemm` checked `out`/`bias`.
+        unsafe { amx::gemm_bf16(panels, a, kp, n, g, out) }
+    } else {
+        assert!(avx512::bf16_available());
+        assert!(a.len() >= g.m * kp && panels.len() == round_up(n, NR) * kp);
+        // SAFETY: the CPU supports AVX512-BF16 (asserted); `a` holds `m` rows
+        // of `kp` bf16 and the panels match `k`, `n` (asserted); `out` and
+        // `bias` were checked against `m`, `n` by `gemm` (or are the
+        // compensation's own `n`-long buffers).
+        unsafe { avx512::gemm_bf16(panels, a, k, kp, n, g, out) }
     }
 }
 

@@ -835,6 +835,8 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
         .as_ref()
         .map(|(p, t)| (p.as_slice().unwrap_or(&[]), t.as_slice().unwrap_or(&[])));
     let threshold = -config.contact_threshold;
+    let contiguous = wrench_slices.is_some() && chunk.mask.is_none() && episodes.is_contiguous();
+    let wrench_kernel = wrench_kernel();
     let build = |e: usize| -> Result<(i64, EpisodeState)> {
         let id = episodes.ids()[e];
         let frames = episodes.frames(e);
@@ -842,21 +844,36 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
         let mut s = EpisodeState::default();
         if let Some((p, t)) = wrench_slices {
             s.wrench_seen = true;
-            let term =
-                |i: usize, c: usize| (f64::from(p[i * 6 + c]) - f64::from(t[i * 6 + c])).abs();
-            let mut sums = [CheckedSum::new(); 6];
-            for &i in frames.iter().filter(|&&i| keep(i)) {
-                for (c, sum) in sums.iter_mut().enumerate() {
-                    sum.add(term(i, c));
+            // Sorted ids and no mask: the episode is one block of frames, summed
+            // in lanes, exact when the bound says so (else term by term below).
+            let block = contiguous
+                .then(|| {
+                    let (a, b) = (frames[0] * 6, (frames[frames.len() - 1] + 1) * 6);
+                    wrench_block_sums(wrench_kernel, &p[a..b], &t[a..b])
+                })
+                .flatten();
+            if let Some(block) = block {
+                for (total, v) in s.wrench.iter_mut().zip(block) {
+                    total.add(v);
                 }
-                s.wrench_frames += 1;
-            }
-            for (c, (fast, total)) in sums.iter().zip(&mut s.wrench).enumerate() {
-                exact_total(
-                    fast,
-                    total,
-                    frames.iter().filter(|&&i| keep(i)).map(|&i| term(i, c)),
-                );
+                s.wrench_frames += frames.len() as u64;
+            } else {
+                let term =
+                    |i: usize, c: usize| (f64::from(p[i * 6 + c]) - f64::from(t[i * 6 + c])).abs();
+                let mut sums = [CheckedSum::new(); 6];
+                for &i in frames.iter().filter(|&&i| keep(i)) {
+                    for (c, sum) in sums.iter_mut().enumerate() {
+                        sum.add(term(i, c));
+                    }
+                    s.wrench_frames += 1;
+                }
+                for (c, (fast, total)) in sums.iter().zip(&mut s.wrench).enumerate() {
+                    exact_total(
+                        fast,
+                        total,
+                        frames.iter().filter(|&&i| keep(i)).map(|&i| term(i, c)),
+                    );
+                }
             }
         }
         if let Some(errs) = &deformation {
@@ -925,6 +942,98 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
         .with_min_len(16)
         .map(build)
         .collect()
+}
+
+/// Per-component sums of `|p - t|` (in f64) over a block of whole wrench frames
+/// (6 values each), in 24 lanes (lane `j` holds component `j % 6`), and the
+/// smallest non-zero magnitude among the block's values (as f32 bits).
+#[inline(always)]
+fn wrench_lanes(p: &[f32], t: &[f32]) -> ([f64; 24], u32) {
+    const L: usize = 24;
+    let mut acc = [0f64; L];
+    // `bits - 1` of |v| (zero wraps to u32::MAX, so zeros never win the min).
+    let mut low = [u32::MAX; L];
+    let (pc, tc) = (p.chunks_exact(L), t.chunks_exact(L));
+    let (pr, tr) = (pc.remainder(), tc.remainder());
+    for (a, b) in pc.zip(tc) {
+        for j in 0..L {
+            acc[j] += (f64::from(a[j]) - f64::from(b[j])).abs();
+            let la = (a[j].to_bits() & 0x7fff_ffff).wrapping_sub(1);
+            let lb = (b[j].to_bits() & 0x7fff_ffff).wrapping_sub(1);
+            low[j] = low[j].min(la).min(lb);
+        }
+    }
+    for j in 0..pr.len() {
+        acc[j] += (f64::from(pr[j]) - f64::from(tr[j])).abs();
+        let la = (pr[j].to_bits() & 0x7fff_ffff).wrapping_sub(1);
+        let lb = (tr[j].to_bits() & 0x7fff_ffff).wrapping_sub(1);
+        low[j] = low[j].min(la).min(lb);
+    }
+    (
+        acc,
+        low.iter().fold(u32::MAX, |m, &v| m.min(v)).wrapping_add(1),
+    )
+}
+
+type WrenchKernel = fn(&[f32], &[f32]) -> ([f64; 24], u32);
+
+fn wrench_lanes_generic(p: &[f32], t: &[f32]) -> ([f64; 24], u32) {
+    wrench_lanes(p, t)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn wrench_lanes_avx2(p: &[f32], t: &[f32]) -> ([f64; 24], u32) {
+    wrench_lanes(p, t)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn wrench_lanes_avx512(p: &[f32], t: &[f32]) -> ([f64; 24], u32) {
+    wrench_lanes(p, t)
+}
+
+/// The fastest wrench lane kernel this CPU supports (identical results: the
+/// same lane-wise operations, only wider registers).
+fn wrench_kernel() -> WrenchKernel {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: AVX-512F is available on this CPU (checked just above).
+            return |p, t| unsafe { wrench_lanes_avx512(p, t) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 is available on this CPU (checked just above).
+            return |p, t| unsafe { wrench_lanes_avx2(p, t) };
+        }
+    }
+    wrench_lanes_generic
+}
+
+/// The exact per-component sums of `|f64(p) - f64(t)|` over a block of wrench
+/// frames, or `None` when this fast path cannot prove them exact (the caller
+/// then sums the terms exactly one by one).
+///
+/// Why the lane sums are exact when accepted: every value is an f32, so a
+/// multiple of `2^q` with `2^q` the unit in the last place of the block's
+/// smallest non-zero magnitude (`q = max(E, 1) - 150` for its biased exponent
+/// `E`); so is every term (a difference of two such values, rounded or not)
+/// and every partial sum. The terms are non-negative, so each partial sum of a
+/// component is at most its total; when that total is below `2^(q + 53)`, every
+/// partial sum is a multiple of `2^q` below `2^(q + 53)`, representable in f64:
+/// no addition rounded, in whatever order the lanes were summed.
+fn wrench_block_sums(kernel: WrenchKernel, p: &[f32], t: &[f32]) -> Option<[f64; 6]> {
+    let (acc, low) = kernel(p, t);
+    let sums: [f64; 6] = std::array::from_fn(|c| (c..24).step_by(6).map(|j| acc[j]).sum());
+    if low == 0 {
+        // every value is zero
+        return Some(sums);
+    }
+    let q = ((low >> 23).max(1) as i32) - 150;
+    let limit = 2f64.powi(q + 53);
+    sums.iter()
+        .all(|v| v.is_finite() && *v < limit)
+        .then_some(sums)
 }
 
 /// Add the exact total of `terms` to `total`: the plain sum `fast` when it is

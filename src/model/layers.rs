@@ -226,10 +226,12 @@ impl Linear {
         }
     }
 
-    /// Run the products on `path` (packing the weight once for it).
+    /// Run the products on `path` (packing the weight once for it; on the bf16
+    /// paths with rounding compensation, see
+    /// [`PackedWeight::from_weight_t_compensated`]).
     pub fn set_kernel(&mut self, path: KernelPath) {
         self.packed = (path != KernelPath::Fp32Faer).then(|| {
-            PackedWeight::from_weight_t(
+            PackedWeight::from_weight_t_compensated(
                 &self.weight_t,
                 self.inputs,
                 self.outputs,

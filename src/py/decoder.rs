@@ -10,7 +10,7 @@ use serde_json::{Map, Value};
 
 use super::convert::{detach, f32_array, thread_count, type_name};
 use crate::error::Error;
-use crate::kernels::Precision;
+use crate::kernels::{KernelPath, Precision};
 use crate::model::config::{Config, ARCHITECTURE_KEYS, METADATA_KEY};
 use crate::model::{ContactDecoder as Decoder, Prediction as Outputs, Variant};
 
@@ -108,6 +108,10 @@ impl PyContactDecoder {
     ///         LayerNorm), on AMX tiles or AVX512-BF16, whichever the CPU has;
     ///         without bf16 support it falls back to fp32 with a warning.
     ///         :attr:`kernel` names the path in use.
+    ///     kernel: run on this kernel path instead of the fastest one for
+    ///         ``precision`` (for benchmarks and tests): ``"amx-bf16"``,
+    ///         ``"avx512-bf16"``, ``"fp32-avx512"`` or ``"fp32-faer"``; it must
+    ///         be available on this CPU and agree with ``precision`` if given.
     ///
     /// Returns:
     ///     The loaded ContactDecoder.
@@ -118,33 +122,70 @@ impl PyContactDecoder {
     ///         the tensor or config key and the expected versus found value.
     #[staticmethod]
     #[pyo3(
-        signature = (path, *, num_threads = None, precision = None),
-        text_signature = "(path, *, num_threads=None, precision='fp32')"
+        signature = (path, *, num_threads = None, precision = None, kernel = None),
+        text_signature = "(path, *, num_threads=None, precision='fp32', kernel=None)"
     )]
     fn load(
         py: Python<'_>,
         path: &Bound<'_, PyAny>,
         num_threads: Option<&Bound<'_, PyAny>>,
         precision: Option<&Bound<'_, PyAny>>,
+        kernel: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let path: PathBuf = path
             .extract()
             .map_err(|_| Error::invalid("path", "a str or os.PathLike", type_name(path)))?;
         let num_threads = thread_count(num_threads)?;
-        let precision = match precision.filter(|p| !p.is_none()) {
-            None => Precision::Fp32,
-            Some(p) => {
-                let expected = "\"fp32\" or \"bf16\"";
-                let name: String = p
+        let precision =
+            match precision.filter(|p| !p.is_none()) {
+                None => None,
+                Some(p) => {
+                    let expected = "\"fp32\" or \"bf16\"";
+                    let name: String = p
+                        .extract()
+                        .map_err(|_| Error::invalid("precision", expected, type_name(p)))?;
+                    Some(Precision::parse(&name).ok_or_else(|| {
+                        Error::invalid("precision", expected, format!("{name:?}"))
+                    })?)
+                }
+            };
+        let kernel = match kernel.filter(|k| !k.is_none()) {
+            None => None,
+            Some(k) => {
+                let available: Vec<&str> = KernelPath::ALL
+                    .into_iter()
+                    .filter(|p| p.available())
+                    .map(KernelPath::as_str)
+                    .collect();
+                let expected = format!("one of this CPU's kernel paths {available:?}");
+                let name: String = k
                     .extract()
-                    .map_err(|_| Error::invalid("precision", expected, type_name(p)))?;
-                Precision::parse(&name)
-                    .ok_or_else(|| Error::invalid("precision", expected, format!("{name:?}")))?
+                    .map_err(|_| Error::invalid("kernel", &expected, type_name(k)))?;
+                let path = KernelPath::parse(&name)
+                    .filter(|p| p.available())
+                    .ok_or_else(|| Error::invalid("kernel", &expected, format!("{name:?}")))?;
+                if let Some(p) = precision {
+                    if path.is_bf16() != (p == Precision::Bf16) {
+                        return Err(Error::invalid(
+                            "kernel",
+                            format!("a {} kernel path (precision={:?})", p.as_str(), p.as_str()),
+                            format!("{name:?}"),
+                        )
+                        .into());
+                    }
+                }
+                Some(path)
             }
         };
         let (inner, fell_back) = detach(py, || {
             let mut inner = Decoder::load(&path, num_threads)?;
-            let fell_back = inner.set_precision(precision);
+            let fell_back = match kernel {
+                Some(path) => {
+                    inner.set_kernel(path);
+                    false
+                }
+                None => inner.set_precision(precision.unwrap_or(Precision::Fp32)),
+            };
             Ok::<_, Error>((inner, fell_back))
         })?;
         if fell_back {
