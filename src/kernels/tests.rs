@@ -340,3 +340,87 @@ fn softmax_by_hand() {
         }
     }
 }
+
+#[test]
+fn compensated_bf16_products_fix_the_mean_and_the_last_row() {
+    // Rows with a common offset, so the weight-rounding error of the rows'
+    // mean does not average out; m = 1 (one row: the last row) too.
+    for (m, n, k) in [(64, 40, 256), (1, 33, 100), (7, 5, 37)] {
+        let x: Vec<f32> = data(m * k, 21).iter().map(|v| v + 0.75).collect();
+        let w = data(n * k, 22);
+        let mut wt = vec![0.0; k * n];
+        for j in 0..n {
+            for p in 0..k {
+                wt[p * n + j] = w[j * k + p];
+            }
+        }
+        let b = data(n, 23);
+        let (want, mag) = reference(&x, k, m, &w, n, k, 1.0, Some(&b), &vec![0.0; m * n], n, false);
+        let mean = |v: &dyn Fn(usize) -> f64, j: usize| (0..m).map(|i| v(i * n + j)).sum::<f64>() / m as f64;
+        let mut outs = Vec::new();
+        for path in paths().into_iter().filter(|p| p.is_bf16()) {
+            let plain = PackedWeight::from_weight_t(&wt, k, n, n, path);
+            let comp = PackedWeight::from_weight_t_compensated(&wt, k, n, n, path);
+            assert!(comp.is_compensated() && !plain.is_compensated());
+            let (mut op, mut oc) = (vec![0.0; m * n], vec![0.0; m * n]);
+            linear(&x, m, &plain, &b, &mut op, false);
+            linear(&x, m, &comp, &b, &mut oc, false);
+            let (mut ep, mut ec) = (0.0f64, 0.0f64);
+            for j in 0..n {
+                let w = mean(&|i| want[i], j);
+                ep = ep.max((mean(&|i| op[i] as f64, j) - w).abs());
+                ec = ec.max((mean(&|i| oc[i] as f64, j) - w).abs());
+            }
+            if m > 1 {
+                assert!(ec <= 0.5 * ep, "{path} m {m}: mean error {ec} vs uncompensated {ep}");
+            }
+            // The last row: close to fp32.
+            for j in 0..n {
+                let i = (m - 1) * n + j;
+                let err = (oc[i] as f64 - want[i]).abs();
+                assert!(err <= 2e-5 * mag[i], "{path} m {m}: last row {err} vs {}", mag[i]);
+            }
+            outs.push(oc);
+        }
+        // AMX against AVX512-BF16, both compensated.
+        if outs.len() == 2 {
+            for (a, c) in outs[0].iter().zip(&outs[1]) {
+                assert!((a - c).abs() <= 1e-4 * (1.0 + c.abs()), "amx {a} vs avx512-bf16 {c}");
+            }
+        }
+    }
+}
+
+#[test]
+fn attention_repack_matches_the_scalar_packing() {
+    // The vectorised K/V packing of the bf16 paths against `from_weight` (the
+    // scalar packing), through products with the same rows.
+    for path in paths().into_iter().filter(|p| p.is_bf16()) {
+        let (rows, cols, ld) = (37, 19, 23);
+        let src = data(rows * ld, 31);
+        let dense: Vec<f32> = (0..rows).flat_map(|r| src[r * ld..r * ld + cols].to_vec()).collect();
+        let mut w = PackedWeight::empty(path);
+        w.repack_weight(&src, rows, cols, ld); // W: rows outputs x cols inputs
+        let want = PackedWeight::from_weight(&dense, rows, cols, path);
+        let x = data(5 * cols, 32);
+        let (mut a, mut b) = (vec![0.0; 5 * rows], vec![0.0; 5 * rows]);
+        gemm(&x, cols, 5, &w, 1.0, None, &mut a, rows, false);
+        gemm(&x, cols, 5, &want, 1.0, None, &mut b, rows, false);
+        assert_eq!(a, b, "{path}: repack_weight");
+        // W^T: rows inputs x cols outputs.
+        let mut wt = PackedWeight::empty(path);
+        wt.repack_weight_t(&src, rows, cols, ld);
+        let mut tr = vec![0.0; cols * rows];
+        for r in 0..rows {
+            for c in 0..cols {
+                tr[c * rows + r] = dense[r * cols + c];
+            }
+        }
+        let want_t = PackedWeight::from_weight(&tr, cols, rows, path);
+        let x = data(5 * rows, 33);
+        let (mut a, mut b) = (vec![0.0; 5 * cols], vec![0.0; 5 * cols]);
+        gemm(&x, rows, 5, &wt, 1.0, None, &mut a, cols, false);
+        gemm(&x, rows, 5, &want_t, 1.0, None, &mut b, cols, false);
+        assert_eq!(a, b, "{path}: repack_weight_t");
+    }
+}

@@ -348,3 +348,84 @@ fn frame_kernels_agree_bit_for_bit() {
         assert!((fast - plain).abs() < 1e-12 * plain.abs());
     }
 }
+
+/// The exact per-episode wrench MAE by definition: ExactSum of every term.
+fn wrench_reference(p: &[f32], t: &[f32], ep: &[i64]) -> Vec<(i64, [f64; 6])> {
+    let mut ids: Vec<i64> = ep.to_vec();
+    ids.sort_unstable();
+    ids.dedup();
+    ids.iter()
+        .map(|&id| {
+            let frames: Vec<usize> = (0..ep.len()).filter(|&i| ep[i] == id).collect();
+            let mae = std::array::from_fn(|c| {
+                let mut s = exact::ExactSum::new();
+                for &i in &frames {
+                    s.add((f64::from(p[i * 6 + c]) - f64::from(t[i * 6 + c])).abs());
+                }
+                s.value() / frames.len() as f64
+            });
+            (id, mae)
+        })
+        .collect()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+    /// Sorted ids take the lane-summed block path (or, when its exactness bound
+    /// fails, the term-by-term one): both give the exact sums bit for bit, the
+    /// same as interleaved ids (always term by term).
+    #[test]
+    fn wrench_block_path_is_exact(
+        lens in proptest::collection::vec(1usize..40, 1..5),
+        values in proptest::collection::vec(
+            prop_oneof![
+                -4.0f32..4.0,
+                Just(0.0f32),
+                (-1.0f32..1.0).prop_map(|v| v * 1e-30),
+                (-1.0f32..1.0).prop_map(|v| v * 1e30),
+                (-1.0f32..1.0).prop_map(|v| v * 1e-7),
+            ],
+            960,
+        ),
+    ) {
+        let ep: Vec<i64> = lens.iter().enumerate().flat_map(|(e, &l)| vec![e as i64 * 3; l]).collect();
+        let n = ep.len();
+        let p = &values[..n * 6];
+        let t: Vec<f32> = values[values.len() - n * 6..].iter().rev().copied().collect();
+        let pa = Array2::from_shape_vec((n, 6), p.to_vec()).unwrap();
+        let ta = Array2::from_shape_vec((n, 6), t.clone()).unwrap();
+        let got = wrench_mae(pa.view(), ta.view(), &ep, None).unwrap();
+        let want = wrench_reference(p, &t, &ep);
+        prop_assert_eq!(got.episodes.len(), want.len());
+        for (e, (id, mae)) in want.iter().enumerate() {
+            prop_assert_eq!(got.episodes[e], *id);
+            for c in 0..6 {
+                prop_assert_eq!(got.mae[e][c].to_bits(), mae[c].to_bits());
+            }
+        }
+        // Interleaved (reversed) order of the same frames: the same numbers.
+        let order: Vec<usize> = (0..n).rev().collect();
+        let rp: Vec<f32> = order.iter().flat_map(|&i| p[i * 6..i * 6 + 6].to_vec()).collect();
+        let rt: Vec<f32> = order.iter().flat_map(|&i| t[i * 6..i * 6 + 6].to_vec()).collect();
+        let rep: Vec<i64> = order.iter().map(|&i| ep[i]).collect();
+        let rpa = Array2::from_shape_vec((n, 6), rp).unwrap();
+        let rta = Array2::from_shape_vec((n, 6), rt).unwrap();
+        let again = wrench_mae(rpa.view(), rta.view(), &rep, None).unwrap();
+        prop_assert_eq!(&again.mae, &got.mae);
+    }
+}
+
+#[test]
+fn wrench_lane_kernels_agree_bit_for_bit() {
+    let p: Vec<f32> = (0..6 * 97)
+        .map(|i| ((i * 37 % 101) as f32 - 50.0) * 0.013)
+        .collect();
+    let t: Vec<f32> = (0..6 * 97)
+        .map(|i| ((i * 11 % 89) as f32 - 40.0) * 0.021)
+        .collect();
+    let (a, la) = wrench_kernel()(&p, &t);
+    let (b, lb) = wrench_lanes_generic(&p, &t);
+    assert_eq!(la, lb);
+    assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits));
+}
