@@ -355,8 +355,22 @@ fn compensated_bf16_products_fix_the_mean_and_the_last_row() {
             }
         }
         let b = data(n, 23);
-        let (want, mag) = reference(&x, k, m, &w, n, k, 1.0, Some(&b), &vec![0.0; m * n], n, false);
-        let mean = |v: &dyn Fn(usize) -> f64, j: usize| (0..m).map(|i| v(i * n + j)).sum::<f64>() / m as f64;
+        let (want, mag) = reference(
+            &x,
+            k,
+            m,
+            &w,
+            n,
+            k,
+            1.0,
+            Some(&b),
+            &vec![0.0; m * n],
+            n,
+            false,
+        );
+        let mean = |v: &dyn Fn(usize) -> f64, j: usize| {
+            (0..m).map(|i| v(i * n + j)).sum::<f64>() / m as f64
+        };
         let mut outs = Vec::new();
         for path in paths().into_iter().filter(|p| p.is_bf16()) {
             let plain = PackedWeight::from_weight_t(&wt, k, n, n, path);
@@ -372,20 +386,30 @@ fn compensated_bf16_products_fix_the_mean_and_the_last_row() {
                 ec = ec.max((mean(&|i| oc[i] as f64, j) - w).abs());
             }
             if m > 1 {
-                assert!(ec <= 0.5 * ep, "{path} m {m}: mean error {ec} vs uncompensated {ep}");
+                assert!(
+                    ec <= 0.5 * ep,
+                    "{path} m {m}: mean error {ec} vs uncompensated {ep}"
+                );
             }
             // The last row: close to fp32.
             for j in 0..n {
                 let i = (m - 1) * n + j;
                 let err = (oc[i] as f64 - want[i]).abs();
-                assert!(err <= 2e-5 * mag[i], "{path} m {m}: last row {err} vs {}", mag[i]);
+                assert!(
+                    err <= 2e-5 * mag[i],
+                    "{path} m {m}: last row {err} vs {}",
+                    mag[i]
+                );
             }
             outs.push(oc);
         }
         // AMX against AVX512-BF16, both compensated.
         if outs.len() == 2 {
             for (a, c) in outs[0].iter().zip(&outs[1]) {
-                assert!((a - c).abs() <= 1e-4 * (1.0 + c.abs()), "amx {a} vs avx512-bf16 {c}");
+                assert!(
+                    (a - c).abs() <= 1e-4 * (1.0 + c.abs()),
+                    "amx {a} vs avx512-bf16 {c}"
+                );
             }
         }
     }
@@ -398,7 +422,9 @@ fn attention_repack_matches_the_scalar_packing() {
     for path in paths().into_iter().filter(|p| p.is_bf16()) {
         let (rows, cols, ld) = (37, 19, 23);
         let src = data(rows * ld, 31);
-        let dense: Vec<f32> = (0..rows).flat_map(|r| src[r * ld..r * ld + cols].to_vec()).collect();
+        let dense: Vec<f32> = (0..rows)
+            .flat_map(|r| src[r * ld..r * ld + cols].to_vec())
+            .collect();
         let mut w = PackedWeight::empty(path);
         w.repack_weight(&src, rows, cols, ld); // W: rows outputs x cols inputs
         let want = PackedWeight::from_weight(&dense, rows, cols, path);

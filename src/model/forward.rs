@@ -3,9 +3,10 @@
 use super::checkpoint::VarBuilder;
 use super::config::{Config, Variant};
 use super::layers::{attention_rows_on, gelu_inplace, sigmoid, LayerNorm, Linear, Strided};
-use super::workspace::{none, sized, Exec, Workspace};
+use super::workspace::{none, sized, split_rows, Exec, Workspace};
 use crate::error::{Error, Result};
 use crate::kernels::KernelPath;
+use rayon::prelude::*;
 
 fn linear(vb: &VarBuilder<'_, '_>, outputs: usize, inputs: usize) -> Result<Linear> {
     let weight = vb.get("weight", &[outputs, inputs])?;
@@ -524,22 +525,15 @@ impl AttentionDecoder {
         // x = [queries ; wrench_token]; the blocks (block 0's self-attention and
         // cross queries are precomputed).
         sized(&mut ws.x, t * d).copy_from_slice(&self.x_after_self0);
-        let mut q = std::mem::take(&mut ws.q);
         let last = self.blocks.len() - 1;
-        for (i, block) in self.blocks.iter().enumerate() {
-            let query: &[f32] = if i == 0 {
-                &self.q0
-            } else {
-                block.self_attention(exec, t, ws);
-                let q = sized(&mut q, t * d);
-                block.cross_query(exec, &ws.x[..t * d], t, sized(&mut ws.h, t * d), q);
-                q
-            };
-            let map = (i == last && !attention.is_empty()).then_some(&mut *attention);
-            block.cross_attention(exec, t, n, query, ws, map);
-            block.mlp(exec, t, ws);
+        if exec.ranges(t).len() > 1 {
+            let map = (!attention.is_empty()).then_some(&mut *attention);
+            self.blocks_row_parallel(exec, c, n, ws, map);
+        } else {
+            let mut q = std::mem::take(&mut ws.q);
+            self.blocks_sequential(exec, t, n, ws, &mut q, attention, last);
+            ws.q = q;
         }
-        ws.q = q;
 
         // x = LN_final_norm(x)
         let x = sized(&mut ws.x, t * d);
@@ -576,6 +570,178 @@ impl AttentionDecoder {
             u.copy_from_slice(&x[g * d..(g + 1) * d]);
         } else {
             mean_rows(&x[..g * d], d, u);
+        }
+    }
+}
+
+impl AttentionDecoder {
+    /// The blocks one operation at a time, each split over rows by `exec`.
+    #[allow(clippy::too_many_arguments)]
+    fn blocks_sequential(
+        &self,
+        exec: Exec,
+        t: usize,
+        n: usize,
+        ws: &mut Workspace,
+        q: &mut Vec<f32>,
+        attention: &mut [f32],
+        last: usize,
+    ) {
+        let d = self.q0.len() / t;
+        for (i, block) in self.blocks.iter().enumerate() {
+            let query: &[f32] = if i == 0 {
+                &self.q0
+            } else {
+                block.self_attention(exec, t, ws);
+                let q = sized(q, t * d);
+                block.cross_query(exec, &ws.x[..t * d], t, sized(&mut ws.h, t * d), q);
+                q
+            };
+            let map = (i == last && !attention.is_empty()).then_some(&mut *attention);
+            block.cross_attention(exec, t, n, query, ws, map);
+            block.mlp(exec, t, ws);
+        }
+    }
+
+    /// The blocks with one fork-join per block: every block's keys and values of
+    /// the memory first; then per block, each thread takes a block of token rows
+    /// through self-attention (reading every row's keys and values of the
+    /// previous phase), output projection, cross-attention, MLP and the next
+    /// block's LayerNorm and `qkv` projection (written to a second buffer, so the
+    /// other threads' reads of the current one are undisturbed). Same numbers as
+    /// [`AttentionDecoder::blocks_sequential`] with the same row blocks.
+    fn blocks_row_parallel(
+        &self,
+        exec: Exec,
+        c: &Config,
+        n: usize,
+        ws: &mut Workspace,
+        mut map: Option<&mut [f32]>,
+    ) {
+        let (d, t, r_mlp) = (c.dim, c.tokens(), c.mlp_hidden());
+        let depth = self.blocks.len();
+        let ranges = exec.ranges(t);
+        // Keys and values of the memory for every block, split over memory rows.
+        ws.kv_blocks.resize_with(depth, Vec::new);
+        {
+            let memory = &ws.memory[..n * d];
+            let mranges = exec.ranges(n);
+            let mut per_block: Vec<std::vec::IntoIter<&mut [f32]>> = ws
+                .kv_blocks
+                .iter_mut()
+                .map(|kv| split_rows(sized(kv, n * 2 * d), 2 * d, &mranges).into_iter())
+                .collect();
+            let tasks: Vec<(std::ops::Range<usize>, Vec<&mut [f32]>)> = mranges
+                .iter()
+                .map(|r| {
+                    let outs = per_block
+                        .iter_mut()
+                        .map(|it| it.next().expect("one per range"))
+                        .collect();
+                    (r.clone(), outs)
+                })
+                .collect();
+            tasks.into_par_iter().for_each(|(r, outs)| {
+                for (block, kv) in self.blocks.iter().zip(outs) {
+                    block
+                        .cross_kv
+                        .forward(&memory[r.start * d..r.end * d], r.len(), kv, false);
+                }
+            });
+        }
+        let keys = t.max(n);
+        sized(&mut ws.qkv, t * 3 * d);
+        sized(&mut ws.qkv_next, t * 3 * d);
+        let path = self.blocks[0].fc1.kernel();
+        for (i, block) in self.blocks.iter().enumerate() {
+            let next = self.blocks.get(i + 1);
+            let kv = &ws.kv_blocks[i][..n * 2 * d];
+            let qkv = &ws.qkv[..t * 3 * d];
+            let map_rows = match (i + 1 == depth, map.as_deref_mut()) {
+                (true, Some(m)) => split_rows(&mut m[..t * n], n, &ranges),
+                _ => ranges.iter().map(|_| &mut [][..]).collect(),
+            };
+            let tasks: Vec<_> = ranges
+                .iter()
+                .cloned()
+                .zip(split_rows(&mut ws.x[..t * d], d, &ranges))
+                .zip(split_rows(sized(&mut ws.o, t * d), d, &ranges))
+                .zip(split_rows(sized(&mut ws.h, t * d), d, &ranges))
+                .zip(split_rows(sized(&mut ws.q, t * d), d, &ranges))
+                .zip(split_rows(sized(&mut ws.hidden, t * r_mlp), r_mlp, &ranges))
+                .zip(split_rows(sized(&mut ws.scores, t * keys), keys, &ranges))
+                .zip(split_rows(&mut ws.qkv_next[..t * 3 * d], 3 * d, &ranges))
+                .zip(map_rows)
+                .collect();
+            let q0 = &self.q0;
+            tasks.into_par_iter().for_each(
+                |((((((((r, x), o), h), q), hidden), scores), qkv_next), map_r)| {
+                    let rows = r.len();
+                    let query: &[f32] = if i == 0 {
+                        &q0[r.start * d..r.end * d]
+                    } else {
+                        attention_rows_on(
+                            path,
+                            Strided {
+                                data: qkv,
+                                stride: 3 * d,
+                            },
+                            Strided {
+                                data: &qkv[d..],
+                                stride: 3 * d,
+                            },
+                            Strided {
+                                data: &qkv[2 * d..],
+                                stride: 3 * d,
+                            },
+                            r.start,
+                            rows,
+                            t,
+                            block.heads,
+                            o,
+                            &mut scores[..rows * t],
+                            None,
+                        );
+                        block.self_proj.forward(o, rows, x, true);
+                        block.norm2.forward(x, h);
+                        block.cross_q.forward(h, rows, q, false);
+                        q
+                    };
+                    let map_r = (!map_r.is_empty()).then_some(map_r);
+                    attention_rows_on(
+                        path,
+                        Strided {
+                            data: query,
+                            stride: d,
+                        },
+                        Strided {
+                            data: kv,
+                            stride: 2 * d,
+                        },
+                        Strided {
+                            data: &kv[d..],
+                            stride: 2 * d,
+                        },
+                        0,
+                        rows,
+                        n,
+                        block.heads,
+                        o,
+                        &mut scores[..rows * n],
+                        map_r,
+                    );
+                    block.cross_proj.forward(o, rows, x, true);
+                    block.norm3.forward(x, h);
+                    block.fc1.forward(h, rows, hidden, false);
+                    gelu_inplace(hidden);
+                    block.fc2.forward(hidden, rows, x, true);
+                    if let Some(next) = next {
+                        next.norm1.forward(x, h);
+                        next.qkv.forward(h, rows, qkv_next, false);
+                    }
+                },
+            );
+            std::mem::swap(&mut ws.qkv, &mut ws.qkv_next);
         }
     }
 }

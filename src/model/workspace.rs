@@ -39,6 +39,10 @@ pub struct Workspace {
     pub state: Vec<f32>,
     pub film: Vec<f32>,
     pub pooled: Vec<f32>,
+    /// The next block's fused self-attention projections (row-parallel blocks).
+    pub qkv_next: Vec<f32>,
+    /// Every block's cross-attention keys and values (row-parallel blocks).
+    pub kv_blocks: Vec<Vec<f32>>,
 }
 
 /// `buf[..len]`, growing `buf` if needed (never shrinking, so reuse is free).
@@ -120,6 +124,36 @@ impl Exec {
         }
         tasks.into_par_iter().for_each(|(r, a, b, c)| f(r, a, b, c));
     }
+}
+
+impl Exec {
+    /// The row ranges `rows` is split into (the blocks of [`Exec::rows`]).
+    pub fn ranges(&self, rows: usize) -> Vec<Range<usize>> {
+        let blocks = self.threads.min(rows / MIN_ROWS_PER_TASK).max(1);
+        let per = rows.div_ceil(blocks);
+        (0..rows)
+            .step_by(per.max(1))
+            .map(|s| s..(s + per).min(rows))
+            .collect()
+    }
+}
+
+/// The row blocks `ranges` (consecutive, from row 0) of a row-major buffer of
+/// `width` columns (empty slices when `width` is 0).
+pub fn split_rows<'a>(
+    buf: &'a mut [f32],
+    width: usize,
+    ranges: &[Range<usize>],
+) -> Vec<&'a mut [f32]> {
+    let mut rest = buf;
+    ranges
+        .iter()
+        .map(|r| {
+            let (head, tail) = std::mem::take(&mut rest).split_at_mut(r.len() * width);
+            rest = tail;
+            head
+        })
+        .collect()
 }
 
 /// An empty buffer argument for [`Exec::rows`].
