@@ -8,7 +8,8 @@
 
 use std::cell::RefCell;
 
-use super::{gemm, KernelPath, PackedWeight};
+use super::pack::{round_up, run_bf16_rows};
+use super::{gemm, Gemm, KernelPath, PackedWeight};
 
 /// Query rows per block (the block's scores stay in L1/L2).
 const BLOCK: usize = 64;
@@ -26,6 +27,9 @@ struct Scratch {
     keys: PackedWeight,
     values: PackedWeight,
     scores: Vec<f32>,
+    /// bf16 paths: the block's attention weights in bf16, ready for the
+    /// product with the values (softmax writes them directly).
+    probs: Vec<u16>,
 }
 
 thread_local! {
@@ -79,6 +83,7 @@ pub fn attention(
                 keys: PackedWeight::empty(path),
                 values: PackedWeight::empty(path),
                 scores: Vec::new(),
+                probs: Vec::new(),
             });
         }
         let s = s.as_mut().expect("scratch just set");
@@ -106,6 +111,30 @@ pub fn attention(
                     keys,
                     false,
                 );
+                let out_h = &mut out[r0 * dim + c..];
+                if path.is_bf16() && map.is_none() && fused_available() {
+                    // softmax straight to bf16, rows padded for the product.
+                    let kp = round_up(keys, 32);
+                    let mp = round_up(br, 32);
+                    if s.probs.len() < mp * kp {
+                        s.probs.resize(mp * kp, 0);
+                    }
+                    let probs = &mut s.probs[..mp * kp];
+                    softmax_rows_bf16(scores, keys, probs, kp);
+                    probs[br * kp..].fill(0);
+                    let g = Gemm {
+                        x: &[],
+                        lda: keys,
+                        m: br,
+                        alpha: 1.0,
+                        bias: None,
+                        ldc: dim,
+                        accumulate: false,
+                    };
+                    assert!(out_h.len() >= (br - 1) * dim + dh);
+                    run_bf16_rows(&s.values, probs, g, out_h);
+                    continue;
+                }
                 softmax_rows(scores, keys);
                 if let Some(m) = map.as_deref_mut() {
                     let inv = 1.0 / heads as f32;
@@ -113,20 +142,27 @@ pub fn attention(
                         *d += p * inv;
                     }
                 }
-                gemm(
-                    scores,
-                    keys,
-                    br,
-                    &s.values,
-                    1.0,
-                    None,
-                    &mut out[r0 * dim + c..],
-                    dim,
-                    false,
-                );
+                gemm(scores, keys, br, &s.values, 1.0, None, out_h, dim, false);
             }
         }
     });
+}
+
+/// Softmax of each `width`-long row of `x` (left holding the exponentials),
+/// written in bf16 to the `kp`-wide rows of `dst` (zero padded).
+fn softmax_rows_bf16(x: &mut [f32], width: usize, dst: &mut [u16], kp: usize) {
+    assert!(fused_available() && kp >= width);
+    #[cfg(target_arch = "x86_64")]
+    for (row, d) in x.chunks_exact_mut(width).zip(dst.chunks_exact_mut(kp)) {
+        // SAFETY: AVX-512F/BW/BF16 available (asserted); `d.len() == kp >=
+        // row.len()`.
+        unsafe { simd::softmax_row_bf16(row, d) };
+    }
+}
+
+/// Whether the fused softmax-to-bf16 can run (AVX-512F/BW/BF16).
+fn fused_available() -> bool {
+    super::avx512::bf16_available()
 }
 
 /// Softmax of each `width`-long row in place (max subtracted; weights below
@@ -182,6 +218,103 @@ mod simd {
             p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(c));
         }
         _mm512_maskz_mov_ps(!flush, _mm512_scalef_ps(p, n))
+    }
+
+    /// Softmax of `row` (its exponentials left in `row`), written to `dst` in
+    /// bf16 (round to nearest even), `dst[row.len()..]` zeroed.
+    ///
+    /// # Safety
+    /// AVX-512F/BW/BF16 available; `dst.len() >= row.len()`.
+    #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+    pub unsafe fn softmax_row_bf16(row: &mut [f32], dst: &mut [u16]) {
+        let n = row.len();
+        let inv = unsafe { exp_row(row) };
+        let p = row.as_ptr();
+        let q = dst.as_mut_ptr();
+        let inv = _mm512_set1_ps(inv);
+        let mut i = 0;
+        while i < n {
+            let rest = n - i;
+            let m_lo: __mmask16 = if rest >= 16 {
+                0xFFFF
+            } else {
+                ((1u32 << rest) - 1) as __mmask16
+            };
+            let m_hi: __mmask16 = if rest >= 32 {
+                0xFFFF
+            } else if rest > 16 {
+                ((1u32 << (rest - 16)) - 1) as __mmask16
+            } else {
+                0
+            };
+            let m_out: __mmask32 = if rest >= 32 {
+                u32::MAX
+            } else {
+                ((1u64 << rest) - 1) as u32
+            };
+            // SAFETY: lanes `i .. i + min(rest, 32)` are inside `row` and `dst`
+            // (`dst.len() >= n`); masked lanes are not accessed.
+            unsafe {
+                let lo = _mm512_mul_ps(_mm512_maskz_loadu_ps(m_lo, p.add(i)), inv);
+                let hi = if m_hi != 0 {
+                    _mm512_mul_ps(_mm512_maskz_loadu_ps(m_hi, p.add(i + 16)), inv)
+                } else {
+                    _mm512_setzero_ps()
+                };
+                let v = _mm512_cvtne2ps_pbh(hi, lo);
+                _mm512_mask_storeu_epi16(
+                    q.add(i).cast(),
+                    m_out,
+                    std::mem::transmute::<__m512bh, __m512i>(v),
+                );
+            }
+            i += 32;
+        }
+        dst[n..].fill(0);
+    }
+
+    /// Replace `row` by `exp(row - max(row))` (weights below `e^-60` of the
+    /// largest flushed to zero) and return `1 / sum`.
+    ///
+    /// # Safety
+    /// AVX-512F available.
+    #[target_feature(enable = "avx512f")]
+    unsafe fn exp_row(row: &mut [f32]) -> f32 {
+        let n = row.len();
+        let p = row.as_mut_ptr();
+        let tail = n % 16;
+        let tmask: __mmask16 = ((1u32 << tail) - 1) as __mmask16;
+        let full = n - tail;
+        // SAFETY (all blocks below): full vectors at `i + 16 <= full <= n`;
+        // the tail is masked (masked lanes are not accessed).
+        let mut mx = _mm512_set1_ps(f32::NEG_INFINITY);
+        for i in (0..full).step_by(16) {
+            mx = _mm512_max_ps(mx, unsafe { _mm512_loadu_ps(p.add(i)) });
+        }
+        if tail > 0 {
+            let t = unsafe {
+                _mm512_mask_loadu_ps(_mm512_set1_ps(f32::NEG_INFINITY), tmask, p.add(full))
+            };
+            mx = _mm512_max_ps(mx, t);
+        }
+        let m = _mm512_set1_ps(_mm512_reduce_max_ps(mx));
+        let mut sum = _mm512_setzero_ps();
+        for i in (0..full).step_by(16) {
+            unsafe {
+                let e = exp_neg(_mm512_sub_ps(_mm512_loadu_ps(p.add(i)), m));
+                sum = _mm512_add_ps(sum, e);
+                _mm512_storeu_ps(p.add(i), e);
+            }
+        }
+        if tail > 0 {
+            unsafe {
+                let e = exp_neg(_mm512_sub_ps(_mm512_maskz_loadu_ps(tmask, p.add(full)), m));
+                let e = _mm512_maskz_mov_ps(tmask, e);
+                sum = _mm512_add_ps(sum, e);
+                _mm512_mask_storeu_ps(p.add(full), tmask, e);
+            }
+        }
+        1.0 / _mm512_reduce_add_ps(sum)
     }
 
     /// # Safety

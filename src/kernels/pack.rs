@@ -448,6 +448,29 @@ pub(crate) fn run(w: &PackedWeight, g: Gemm<'_>, out: &mut [f32]) {
     }
 }
 
+/// A bf16 product on rows already in bf16: `a` holds `m` rows of
+/// `round_up(w.inputs(), 32)` values (zero beyond the inputs), and
+/// `round_up(m, 32)` rows when the weight is on the AMX path (the rows past `m`
+/// zero). `g.x` is not read. Panics when the weight is not packed for bf16 or
+/// `a` is too short; `g` must have been checked against `out` (see
+/// [`super::gemm`]) by the caller.
+pub(crate) fn run_bf16_rows(w: &PackedWeight, a: &[u16], g: Gemm<'_>, out: &mut [f32]) {
+    let (k, n, m) = (w.k, w.n, g.m);
+    let Data::Bf16(panels) = &w.data else {
+        panic!("run_bf16_rows: weight not packed for bf16");
+    };
+    assert!(w.residual.is_none(), "run_bf16_rows: compensated weight");
+    let kp = round_up(k, KB);
+    let use_amx = w.path == KernelPath::AmxBf16 && m >= AMX_MIN_ROWS;
+    let mp = if use_amx { round_up(m, 32) } else { m };
+    assert!(a.len() >= mp * kp, "run_bf16_rows: a too short");
+    assert!(out.len() >= (m - 1) * g.ldc + n && g.ldc >= n);
+    if let Some(b) = g.bias {
+        assert_eq!(b.len(), n);
+    }
+    bf16_product(w.path, panels, a, k, kp, n, use_amx, g, out);
+}
+
 /// One bf16 product of the converted rows `a` (`mp` x `kp`) with `panels`.
 #[allow(clippy::too_many_arguments)]
 fn bf16_product(

@@ -173,7 +173,15 @@ impl Block {
             keys: t,
             heads: self.heads,
         };
-        mha(exec, self.qkv.kernel(), heads, t, o, scores, None);
+        mha(
+            exec,
+            attention_path(self.qkv.kernel()),
+            heads,
+            t,
+            o,
+            scores,
+            None,
+        );
         linear_residual(exec, &self.self_proj, o, t, x);
     }
 
@@ -223,7 +231,15 @@ impl Block {
             keys: n,
             heads: self.heads,
         };
-        mha(exec, self.cross_kv.kernel(), heads, t, o, scores, map);
+        mha(
+            exec,
+            attention_path(self.cross_kv.kernel()),
+            heads,
+            t,
+            o,
+            scores,
+            map,
+        );
         linear_residual(exec, &self.cross_proj, o, t, sized(&mut ws.x, t * d));
     }
 
@@ -302,6 +318,18 @@ struct Heads<'a> {
     v: Strided<'a>,
     keys: usize,
     heads: usize,
+}
+
+/// The kernel path of the attention products for linear layers on `path`: on
+/// AVX512-BF16 (no AMX) the attention stays fp32 (its narrow products, `dh`
+/// inputs or `dh` outputs per head, run no faster in bf16 there, and the
+/// conversions of scores and keys would be pure overhead).
+fn attention_path(path: KernelPath) -> KernelPath {
+    if path == KernelPath::Avx512Bf16 {
+        KernelPath::Fp32Faer
+    } else {
+        path
+    }
 }
 
 /// Multi-head attention of `t` queries, split over query rows.
@@ -652,7 +680,7 @@ impl AttentionDecoder {
         let keys = t.max(n);
         sized(&mut ws.qkv, t * 3 * d);
         sized(&mut ws.qkv_next, t * 3 * d);
-        let path = self.blocks[0].fc1.kernel();
+        let path = attention_path(self.blocks[0].fc1.kernel());
         for (i, block) in self.blocks.iter().enumerate() {
             let next = self.blocks.get(i + 1);
             let kv = &ws.kv_blocks[i][..n * 2 * d];
