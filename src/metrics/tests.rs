@@ -400,9 +400,7 @@ proptest! {
         prop_assert_eq!(got.episodes.len(), want.len());
         for (e, (id, mae)) in want.iter().enumerate() {
             prop_assert_eq!(got.episodes[e], *id);
-            for c in 0..6 {
-                prop_assert_eq!(got.mae[e][c].to_bits(), mae[c].to_bits());
-            }
+            prop_assert_eq!(got.mae[e].map(f64::to_bits), mae.map(f64::to_bits));
         }
         // Interleaved (reversed) order of the same frames: the same numbers.
         let order: Vec<usize> = (0..n).rev().collect();
