@@ -1087,11 +1087,21 @@ fn frame_error_avx2(p: &[f32], t: &[f32], scale: Option<[f32; 3]>) -> f64 {
     frame_error_lanes(p, t, scale)
 }
 
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn frame_error_avx512(p: &[f32], t: &[f32], scale: Option<[f32; 3]>) -> f64 {
+    frame_error_lanes(p, t, scale)
+}
+
 /// The fastest frame kernel this CPU supports (all give identical results:
 /// the same lane-wise operations, only wider registers).
 fn frame_kernel() -> FrameKernel {
     #[cfg(target_arch = "x86_64")]
     {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: AVX-512F is available on this CPU (checked just above).
+            return |p, t, s| unsafe { frame_error_avx512(p, t, s) };
+        }
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: AVX2 is available on this CPU (checked just above).
             return |p, t, s| unsafe { frame_error_avx2(p, t, s) };
