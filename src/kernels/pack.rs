@@ -363,19 +363,26 @@ pub(crate) fn run(w: &PackedWeight, g: Gemm<'_>, out: &mut [f32]) {
                     }
                     let inv = 1.0 / m as f32;
                     sum.iter_mut().for_each(|s| *s *= inv);
+                    // Rows: the mean, and the last row minus the mean.
+                    let last = &g.x[(m - 1) * g.lda..(m - 1) * g.lda + k];
                     mean.clear();
-                    mean.resize(kp, 0);
-                    bf16::convert_row(sum, mean);
+                    mean.resize(2 * kp, 0);
+                    bf16::convert_row(sum, &mut mean[..kp]);
+                    sum.iter_mut().zip(last).for_each(|(s, x)| *s = x - *s);
+                    bf16::convert_row(sum, &mut mean[kp..]);
+                    // Both through (W - bf16(W)) at once (AVX512-BF16 kernel):
+                    // bias' = alpha * mean (W - bf16(W))^T + bias for every row;
+                    // the last row (a distinguished token, e.g. a class or
+                    // wrench token appended after the others) is compensated
+                    // exactly: out[m-1] += alpha (x[m-1] - mean) (W - bf16(W))^T.
                     bias.clear();
-                    bias.resize(n, 0.0);
-                    // bias' = alpha * mean (W - bf16(W))^T + bias: one row on
-                    // the AVX512-BF16 kernel.
-                    let row = Gemm {
+                    bias.resize(2 * n, 0.0);
+                    let rows = Gemm {
                         x: &[],
                         lda: k,
-                        m: 1,
+                        m: 2,
                         alpha: g.alpha,
-                        bias: g.bias,
+                        bias: None,
                         ldc: n,
                         accumulate: false,
                     };
@@ -387,18 +394,18 @@ pub(crate) fn run(w: &PackedWeight, g: Gemm<'_>, out: &mut [f32]) {
                         kp,
                         n,
                         false,
-                        row,
+                        rows,
                         bias,
                     );
+                    let (corrected, last_fix) = bias.split_at_mut(n);
+                    if let Some(b) = g.bias {
+                        corrected.iter_mut().zip(b).for_each(|(c, b)| *c += b);
+                    }
                     let g = Gemm {
-                        bias: Some(&bias[..]),
+                        bias: Some(&corrected[..]),
                         ..g
                     };
                     bf16_product(w.path, panels, a, k, kp, n, use_amx, g, out);
-                    // The last row (a distinguished token, e.g. a class or
-                    // wrench token appended after the others) is compensated
-                    // exactly: out[m-1] += alpha (x[m-1] - mean) (W - bf16(W))^T.
-                    let last = &g.x[(m - 1) * g.lda..(m - 1) * g.lda + k];
                     let row = Gemm {
                         x: &[],
                         lda: k,
@@ -409,21 +416,11 @@ pub(crate) fn run(w: &PackedWeight, g: Gemm<'_>, out: &mut [f32]) {
                         accumulate: true,
                     };
                     let out_last = &mut out[(m - 1) * g.ldc..(m - 1) * g.ldc + n];
-                    if m > 1 {
-                        sum.iter_mut().zip(last).for_each(|(s, x)| *s = x - *s);
-                        bf16::convert_row(sum, mean);
-                        bf16_product(
-                            KernelPath::Avx512Bf16,
-                            residual,
-                            mean,
-                            k,
-                            kp,
-                            n,
-                            false,
-                            row,
-                            out_last,
-                        );
-                    }
+                    out_last
+                        .iter_mut()
+                        .zip(&*last_fix)
+                        .for_each(|(o, c)| *o += c);
+                    let mean = &mut mean[..kp];
                     // ... and for its own rounding: out[m-1] += alpha (x - bf16(x)) bf16(W)^T.
                     let last_bf16 = &a[(m - 1) * kp..(m - 1) * kp + k];
                     sum.iter_mut()
