@@ -358,12 +358,13 @@ def main() -> None:
     fns = {r: load_runtime(r, ckpt, onnx_path, t) for r in runtimes}
     # outputs agree (sanity: same model everywhere)
     v, g, gr = inputs(2, args.tokens, seed=3)
-    ref_name = "torch" if "torch" in fns else runtimes[0]
+    fp32 = [r for r in runtimes if not r.endswith("bf16")]
+    ref_name = "torch" if "torch" in fns else (fp32 or runtimes)[0]
     ref = _wrench(fns[ref_name](v, g, gr))
     errors: dict[str, float] = {}
     for r in runtimes:
         errors[r] = float(np.max(np.abs(_wrench(fns[r](v, g, gr)) - ref)))
-        if not r.endswith("bf16"):
+        if not r.endswith("bf16") and not ref_name.endswith("bf16"):
             assert errors[r] < 1e-3, f"{r} disagrees with {ref_name} by {errors[r]}"
     print(f"max |wrench - {ref_name} wrench| (N, batch 2): "
           + ", ".join(f"{r} {e:.2g}" for r, e in errors.items()) + "\n")
