@@ -69,3 +69,33 @@ def test_precision_is_validated(tmp_path: Path) -> None:
     random_decoder(c).export(path)
     with pytest.raises(zerotouch.InvalidInputError, match="precision"):
         zerotouch.ContactDecoder.load(str(path), precision="fp16")
+
+
+def test_kernel_option_forces_a_path_and_is_validated(tmp_path: Path) -> None:
+    c = config("full", "odd3")
+    path = tmp_path / "m.safetensors"
+    random_decoder(c, seed=5).export(path)
+    with pytest.raises(zerotouch.InvalidInputError, match="kernel"):
+        zerotouch.ContactDecoder.load(str(path), kernel="fp64-magic")
+    with pytest.raises(zerotouch.InvalidInputError, match="kernel"):
+        zerotouch.ContactDecoder.load(str(path), precision="fp32", kernel="avx512-bf16")
+    faer = zerotouch.ContactDecoder.load(str(path), kernel="fp32-faer")
+    assert faer.kernel == "fp32-faer" and faer.precision == "fp32"
+    if not _cpu_has_bf16():
+        return
+    cfg, tensors = reference_numpy.load(str(path))
+    visual, gripper, gravity = random_inputs(c, 4, 9, seed=2)
+    ref = reference_numpy.forward(cfg, tensors, visual, gripper, gravity)
+    outs = {}
+    for kernel in sorted(BF16_PATHS):
+        try:
+            dec = zerotouch.ContactDecoder.load(str(path), kernel=kernel, num_threads=2)
+        except zerotouch.InvalidInputError:
+            continue  # not on this CPU (AMX needs the OS's permission too)
+        assert dec.kernel == kernel and dec.precision == "bf16"
+        outs[kernel] = got = dec.predict(visual, gripper, gravity)
+        for field in ["wrench", "fstar", "deformation"]:
+            want = np.asarray(getattr(ref, field), np.float64)
+            err = np.abs(np.asarray(getattr(got, field), np.float64) - want).max()
+            assert err <= 0.01 * (want.max() - want.min()), (kernel, field, err)
+    assert "avx512-bf16" in outs
