@@ -714,11 +714,30 @@ pub fn reduction_percent(baseline: f64, value: f64) -> Result<f64> {
 /// Every value finite? A branch-free scan (vectorised); the slow, precise
 /// [`crate::error::check_finite`] runs only to word the error.
 fn check_finite(name: &str, values: &[f32]) -> Result<()> {
-    let bad = values.chunks(4096).any(|c| {
-        c.iter().fold(false, |acc, v| {
-            acc | (v.to_bits() & 0x7f80_0000 == 0x7f80_0000)
+    #[inline(always)]
+    fn any_non_finite(values: &[f32]) -> bool {
+        values.chunks(4096).any(|c| {
+            c.iter().fold(false, |acc, v| {
+                acc | (v.to_bits() & 0x7f80_0000 == 0x7f80_0000)
+            })
         })
-    });
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512bw")]
+    fn any_non_finite_avx512(values: &[f32]) -> bool {
+        any_non_finite(values)
+    }
+    #[cfg(target_arch = "x86_64")]
+    let bad = if std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512bw")
+    {
+        // SAFETY: AVX-512F/BW are available on this CPU (checked just above).
+        unsafe { any_non_finite_avx512(values) }
+    } else {
+        any_non_finite(values)
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let bad = any_non_finite(values);
     if bad {
         crate::error::check_finite(name, values)
     } else {
