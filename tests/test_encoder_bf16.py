@@ -115,15 +115,9 @@ def test_zerotouch_with_a_bf16_encoder_within_one_percent_of_the_fp32_range(pipe
     _gate(pipeline["ref"], model.predict(*pipeline["inputs"]), field)
 
 
-# With both models in bf16, F* misses the gate (measured 1.6x the gate) because
-# the decoder's own bf16 F* error is already at ~1.1x of it on this case (bf16
-# decoder on the fp32 tokens); the encoder alone uses ~0.25x. A decoder-side gap,
-# kept visible (not strict: a decoder fix makes it pass).
-@pytest.mark.parametrize(
-    "field",
-    [pytest.param(f, marks=pytest.mark.xfail(reason="decoder bf16 F* gap, see above")) if f == "fstar" else f
-     for f in FIELDS],
-)
+# Both models in bf16: the decoder's bf16 products carry a correction of the weights'
+# rounding (kernels::pack, compensated weights), without which F* missed this gate.
+@pytest.mark.parametrize("field", FIELDS)
 def test_zerotouch_load_bf16_within_one_percent_of_the_fp32_range(pipeline: dict, field: str) -> None:
     model = zerotouch.ZeroTouch.load(pipeline["enc"], pipeline["dec"], num_threads=2, precision="bf16")
     if not _cpu_has_bf16():
