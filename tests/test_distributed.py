@@ -12,6 +12,7 @@ import ray  # the ``ray`` extra is part of the test extra: a missing install fai
 
 import zerotouch
 from zerotouch.datasets import load_lerobot
+from zerotouch.data import bundled_model_dir
 
 
 @pytest.fixture(scope="module")
@@ -40,13 +41,13 @@ def sim(tmp_path_factory):
 
 def _local(root, ckpt):
     from zerotouch import labels as zl
-    from zerotouch.encoders import PatchEncoder
+    from zerotouch.encoders import bundled_encoder
     from zerotouch.report import evaluate_split
     from zerotouch.training import fstar_targets
 
     ds = load_lerobot(root)
     dec = zerotouch.ContactDecoder.load(str(ckpt))
-    pred = dec.predict(PatchEncoder(patch=16)(ds.images()), ds.gripper, ds.gravity)
+    pred = dec.predict(bundled_encoder(num_threads=1)(ds.images()), ds.gripper, ds.gravity)
     fstar, _, _ = fstar_targets(ds)
     return evaluate_split(ds.episode_index, wrench_pred=np.asarray(pred.wrench), wrench_target=ds.wrench,
                           fstar_pred=np.asarray(pred.fstar), fstar_reference=fstar,
@@ -60,7 +61,7 @@ def test_ray_evaluation_equals_one_local_pass(cluster, sim, blocks) -> None:
     ckpt = zerotouch.default_checkpoint_path("full")
     local = _local(sim, ckpt)
     t0 = time.perf_counter()
-    dist = evaluate_dataset_ray(sim, ckpt, blocks=blocks)
+    dist = evaluate_dataset_ray(sim, ckpt, blocks=blocks, encoder=bundled_model_dir() / "encoder")
     print(f"ray evaluation ({blocks} blocks): {time.perf_counter() - t0:.1f} s")
     assert dist.aggregates() == local.aggregates()  # exact equality, every metric
     assert dist.aggregates()["Fz"] > 0 and np.isfinite(dist.aggregates()["fstar_mae"])

@@ -15,7 +15,7 @@ import torch  # noqa: E402
 import zerotouch  # noqa: E402
 from zerotouch.datasets.generator import ENV_STATE, GeneratorConfig, features  # noqa: E402
 from zerotouch.datasets.lerobot import STATE, WRIST  # noqa: E402
-from zerotouch.encoders import PatchEncoder  # noqa: E402
+from zerotouch.encoders import bundled_encoder  # noqa: E402
 from zerotouch.lerobot import ZeroTouchGripper  # noqa: E402
 
 IMAGE = 32
@@ -63,7 +63,7 @@ def _batch(frame):
 def test_gripper_comes_from_the_controller_and_the_arm_from_act(scene) -> None:
     env, rec = scene
     decoder = zerotouch.ContactDecoder.load(zerotouch.default_checkpoint_path("full"))
-    encoder = PatchEncoder(patch=16)
+    encoder = bundled_encoder()
     make_ctrl = lambda: zerotouch.TerminationController(step=0.03, closed_position=1.0, open_position=0.0)  # noqa: E731
     policy = _act_policy()
     reference_policy = copy.deepcopy(policy)

@@ -23,13 +23,14 @@ def tiny(tmp_path_factory):
 
 def test_bundled_checkpoints_load_in_rust() -> None:
     summary = bundled_training_summary()
+    hidden = summary["encoder"]["config"]["hidden_size"]
     for v in BUNDLED_VARIANTS:
         path = zerotouch.default_checkpoint_path(v)
         assert path.stat().st_size < 2_000_000
         dec = zerotouch.ContactDecoder.load(str(path))
         assert dec.config["variant"] == v
-        assert dec.config["visual_dim"] == 384
-        assert summary["variants"][v]["file"] == path.name
+        assert dec.config["visual_dim"] == hidden
+        assert v in summary["ablation"]
     with pytest.raises(ValueError, match="variant"):
         zerotouch.default_checkpoint_path("nope")
 
@@ -56,11 +57,12 @@ def test_train_export_and_rust_parity(tiny, tmp_path) -> None:
     from zerotouch.training import TrainConfig, predict_torch, prepare, train
 
     tr, va = prepare(tiny.split("train")), prepare(tiny.split("validation"))
-    assert tr.visual.shape[1:] == (16, 384)
+    # default tokens: the bundled encoder's (64 patches of 8x8 on the 64x64 renders)
+    assert tr.visual.shape[1:] == (64, bundled_training_summary()["encoder"]["config"]["hidden_size"])
     res = train(tr, va, TrainConfig(variant="full", epochs=2, batch_size=32), progress=False)
     assert len(res.history) == 2 and 0 <= res.best_epoch < 2
-    best = min(h["val_fz_mae"] for h in res.history)
-    assert res.history[res.best_epoch]["val_fz_mae"] == best
+    best = min(h["val_score"] for h in res.history)
+    assert res.history[res.best_epoch]["val_score"] == best
     # training-set statistics only
     np.testing.assert_allclose(res.model.norm.wrench_mean.numpy(), tr.wrench.mean(0), rtol=1e-4, atol=1e-5)
     path = res.export(tmp_path / "m.safetensors")

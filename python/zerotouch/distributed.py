@@ -59,14 +59,15 @@ class _BlockEvaluator:
 
     _cache: dict[tuple[str, int], Any] = {}
 
-    def __init__(self, model_path: str, labels: Any, keys: dict[str, str], patch: int) -> None:
+    def __init__(self, model_path: str, labels: Any, keys: dict[str, str], patch: int, encoder: str | None = None) -> None:
         import zerotouch
-        from zerotouch.encoders import PatchEncoder
+        from zerotouch.encoders import ModelEncoder, PatchEncoder
 
-        key = (model_path, patch)
+        key = (model_path, encoder if encoder is not None else patch)
         if key not in self._cache:
             self._cache.clear()
-            self._cache[key] = (zerotouch.ContactDecoder.load(model_path, num_threads=1), PatchEncoder(patch=patch))
+            enc = ModelEncoder(encoder, num_threads=1) if encoder is not None else PatchEncoder(patch=patch)
+            self._cache[key] = (zerotouch.ContactDecoder.load(model_path, num_threads=1), enc)
         self.decoder, self.encoder = self._cache[key]
         ray = _ray()
         if isinstance(labels, ray.ObjectRef):
@@ -104,8 +105,8 @@ class _BlockEvaluator:
                 "state": np.array([pickle.dumps(acc)], dtype=object)}
 
 
-def _evaluate_block(table: Any, *, model: str, labels: Any, keys: dict[str, str], patch: int) -> dict[str, Any]:
-    return _BlockEvaluator(model, labels, keys, patch)(table)
+def _evaluate_block(table: Any, *, model: str, labels: Any, keys: dict[str, str], patch: int, encoder: str | None = None) -> dict[str, Any]:
+    return _BlockEvaluator(model, labels, keys, patch, encoder)(table)
 
 
 def evaluate_dataset_ray(
@@ -113,6 +114,7 @@ def evaluate_dataset_ray(
     model: str | Path,
     *,
     patch: int = 16,
+    encoder: str | Path | None = None,
     concurrency: int = 2,
     blocks: int | None = None,
     **load_kwargs: Any,
@@ -122,7 +124,11 @@ def evaluate_dataset_ray(
     Args:
         root: dataset folder (image cameras stored in the parquet files).
         model: decoder checkpoint path (loaded once per Ray actor).
-        patch: :class:`zerotouch.encoders.PatchEncoder` patch size (as in training).
+        patch: :class:`zerotouch.encoders.PatchEncoder` patch size (as in training),
+            used when ``encoder`` is None.
+        encoder: a DINOv2-architecture encoder folder (e.g. the bundled model's
+            ``zerotouch.data.bundled_model_dir() / "encoder"``), run by
+            :class:`zerotouch.encoders.ModelEncoder`; None: the patch encoder.
         concurrency: at most this many blocks evaluated at once.
         blocks: number of read blocks (``override_num_blocks``; default: Ray's).
         **load_kwargs: feature-name mapping for :func:`~zerotouch.datasets.load_lerobot`.
@@ -159,7 +165,8 @@ def evaluate_dataset_ray(
     # a plain function (fused with the read into one task per block); Ray resolves
     # the labels object once per task
     out = read.map_batches(
-        _evaluate_block, fn_kwargs={"model": str(model), "labels": labels_ref, "keys": keys, "patch": patch},
+        _evaluate_block, fn_kwargs={"model": str(model), "labels": labels_ref, "keys": keys, "patch": patch,
+                   "encoder": None if encoder is None else str(encoder)},
         batch_size=None, batch_format="pyarrow", compute=ray.data.TaskPoolStrategy(size=concurrency),
     )
     rows = out.take_all()

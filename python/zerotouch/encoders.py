@@ -1,4 +1,12 @@
-"""A frozen, deterministic patch encoder: wrist RGB images -> (N, 384) visual tokens.
+"""Image encoders: wrist RGB images -> visual tokens for the decoder.
+
+- :class:`ModelEncoder` / :func:`bundled_encoder`: a trained DINOv2-architecture
+  encoder run by :class:`zerotouch.VisualEncoder` in Rust (the bundled model's
+  ``encoder/``), at its training resolution;
+- :class:`PatchEncoder`: a frozen, deterministic random patch projection (below).
+
+PatchEncoder
+------------
 
 ZeroTouch deployments encode the wrist image with a frozen **DINOv2 ViT-S/14**
 backbone and feed its 384-d patch tokens to the decoder. No pretrained weights can be
@@ -25,10 +33,15 @@ train and infer with them instead and nothing else changes.
 
 from __future__ import annotations
 
+import json
+import os
+from pathlib import Path
+from typing import Any
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["PatchEncoder", "TOKEN_DIM"]
+__all__ = ["PatchEncoder", "ModelEncoder", "bundled_encoder", "TOKEN_DIM"]
 
 TOKEN_DIM = 384
 _MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
@@ -109,3 +122,50 @@ class PatchEncoder:
             t /= np.sqrt((t * t).mean(axis=-1, keepdims=True) + 1e-6)
             out[s : s + n] = t
         return out[0] if single else out
+
+
+class ModelEncoder:
+    """A DINOv2-architecture encoder folder run by :class:`zerotouch.VisualEncoder`.
+
+    Callable like :class:`PatchEncoder`: ``(H, W, 3)`` or ``(B, H, W, 3)`` uint8
+    images -> ``(N, D)`` / ``(B, N, D)`` float32 patch tokens. Images are resized
+    (shortest edge) and centre-cropped to ``image_size`` (the ``config.json`` value
+    the encoder was trained at; renders of that size pass unchanged), rescaled and
+    ImageNet-normalised in Rust.
+
+    Args:
+        path: the encoder folder (``config.json`` + ``model.safetensors``).
+        num_threads: Rust thread pool size (default: all cores).
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, num_threads: int | None = None) -> None:
+        from zerotouch._core import VisualEncoder
+
+        self.path = Path(path)
+        config: dict[str, Any] = json.loads((self.path / "config.json").read_text()) if self.path.is_dir() else {}
+        self.encoder = VisualEncoder.load(self.path, num_threads=num_threads)
+        self.image_size = int(config.get("image_size", self.encoder.config.get("image_size", 224)))
+        self.dim = int(self.encoder.hidden_size)
+
+    def __call__(self, images: Any, *, batch: int = 256) -> NDArray[np.float32]:
+        """Patch tokens of one image (N, D) or a batch (B, N, D)."""
+        arr = np.asarray(images)
+        single = arr.ndim == 3
+        if single:
+            arr = arr[None]
+        if arr.ndim != 4 or arr.shape[-1] != 3:
+            raise ValueError(f"images: expected (H, W, 3) or (B, H, W, 3), found {arr.shape}")
+        s = self.image_size
+        out = [
+            np.asarray(self.encoder.encode(arr[i : i + batch], shortest_edge=s, crop_size=s), np.float32)
+            for i in range(0, arr.shape[0], batch)
+        ]
+        tokens = np.concatenate(out, axis=0)
+        return tokens[0] if single else tokens
+
+
+def bundled_encoder(*, num_threads: int | None = None) -> ModelEncoder:
+    """The bundled model's encoder (``zerotouch.data.bundled_model_dir() / "encoder"``)."""
+    from zerotouch.data import bundled_model_dir
+
+    return ModelEncoder(bundled_model_dir() / "encoder", num_threads=num_threads)

@@ -6,15 +6,19 @@ pipeline on data that exists here:
 1. simulates a fresh small LeRobot v3.0 dataset of grasp episodes (train /
    validation / test conditions, :mod:`zerotouch.datasets.generator`) and reads it
    back with :func:`zerotouch.datasets.load_lerobot`;
-2. encodes the wrist images into (N, 384) tokens (:class:`zerotouch.encoders.PatchEncoder`);
-3. runs the bundled checkpoints with the Rust :class:`zerotouch.ContactDecoder`;
+2. encodes the wrist images into patch tokens with the bundled model's trained
+   DINOv2-architecture encoder, run in Rust by :class:`zerotouch.VisualEncoder`
+   (:class:`zerotouch.encoders.ModelEncoder`);
+3. runs the bundled decoders (the ``full`` model and the ablation variants) with the
+   Rust :class:`zerotouch.ContactDecoder`;
 4. labels F* from the simulated tactile (pad force) traces (:mod:`zerotouch.labels`);
 5. renders the paper's offline table (train / val / test) for the full model and the
    ablation table for every bundled variant (:mod:`zerotouch.report`);
 6. replays the termination controller on the recorded test episodes and runs the
    force-crossing analysis (:mod:`zerotouch.control`);
-7. runs a short closed-loop evaluation in MuJoCo: the decoder, fed by the wrist
-   camera, drives :class:`zerotouch.TerminationController` (:mod:`zerotouch.sim`);
+7. runs a short closed-loop evaluation in MuJoCo from pixels: every control tick the
+   rendered wrist image goes through the Rust encoder and decoder, whose ``F̂z`` and
+   ``F̂*`` drive :class:`zerotouch.TerminationController` (:mod:`zerotouch.sim`);
 8. writes ``report.md``, ``metrics.json`` and figures (deformation maps, force
    crossing, six-axis wrench, PCA of episode-median latents) to ``out_dir``.
 """
@@ -66,7 +70,7 @@ def predict_dataset(
 
     Args:
         decoder: a loaded ``ContactDecoder``.
-        visual: (N, T, 384) tokens.
+        visual: (N, T, D) tokens.
         gripper: (N,) gripper positions.
         gravity: (N, 3) gravity directions.
         batch: frames per call.
@@ -85,10 +89,14 @@ def predict_dataset(
     return {k: np.concatenate(v) for k, v in out.items()}
 
 
-def _bundled(variant: str) -> Path:
-    from zerotouch import default_checkpoint_path
+def _checkpoint(model_dir: Path, variant: str) -> Path:
+    """``full``: the model folder's decoder; other variants: ``ablation/<variant>.safetensors``."""
+    from zerotouch.errors import CheckpointNotFoundError
 
-    return default_checkpoint_path(variant)
+    path = model_dir / "decoder.safetensors" if variant == "full" else model_dir / "ablation" / f"{variant}.safetensors"
+    if not path.is_file():
+        raise CheckpointNotFoundError(f"checkpoint not found: {path}")
+    return path
 
 
 def run_pipeline_demo(
@@ -100,6 +108,7 @@ def run_pipeline_demo(
     checkpoints: dict[str, str | Path] | None = None,
     seed: int = 7,
     image_size: int = 64,
+    model_dir: str | Path | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Run the end-to-end ZeroTouch demo and write a report.
@@ -110,10 +119,13 @@ def run_pipeline_demo(
         episodes: (train, validation, test) episodes to simulate.
         closed_loop_trials: closed-loop trials per paper condition and method
             (0 skips the closed loop).
-        variants: decoder variants to evaluate (bundled checkpoints).
-        checkpoints: variant -> checkpoint path overrides (default: bundled).
+        variants: decoder variants to evaluate (``full`` = ``decoder.safetensors``,
+            the others from ``ablation/``; variants missing there are skipped).
+        checkpoints: variant -> checkpoint path overrides (default: the model folder).
         seed: seed of the simulated dataset (different from the training data's).
-        image_size: wrist image side, pixels (the bundled models use 64).
+        image_size: wrist image side, pixels (the bundled model uses 64).
+        model_dir: model folder (``encoder/``, ``decoder.safetensors``,
+            ``ablation/``); default :func:`zerotouch.data.bundled_model_dir`.
         progress: show progress bars.
 
     Returns:
@@ -125,9 +137,9 @@ def run_pipeline_demo(
     from zerotouch.control import crossing_analysis, replay
     from zerotouch.datasets import load_lerobot
     from zerotouch.datasets.generator import GeneratorConfig, episode_specs, generate_dataset
-    from zerotouch.encoders import PatchEncoder
-    from zerotouch.report import ablation_table, evaluate_split, offline_table
-    from zerotouch.training import encode_images
+    from zerotouch.data import bundled_model_dir
+    from zerotouch.encoders import ModelEncoder
+    from zerotouch.report import ablation_table, evaluate_split, offline_goals, offline_table
 
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
@@ -151,13 +163,19 @@ def run_pipeline_demo(
     ds = load_lerobot(data_root)
     t0 = lap("simulate_and_write", t0)
 
-    # 2. tokens
-    encoder = PatchEncoder(patch=16)
-    visual = encode_images(ds, encoder)
+    # 2. tokens: the model folder's encoder in Rust
+    mdir = Path(model_dir) if model_dir is not None else bundled_model_dir()
+    encoder = ModelEncoder(mdir / "encoder")
+    visual = np.concatenate([encoder(ds.images(np.arange(s, min(len(ds), s + 512)))) for s in range(0, len(ds), 512)])
     t0 = lap("encode_images", t0)
 
     # 3. Rust inference for every variant
-    paths = {v: Path(checkpoints[v]) if checkpoints and v in checkpoints else _bundled(v) for v in variants}
+    paths: dict[str, Path] = {}
+    for v in variants:
+        if checkpoints and v in checkpoints:
+            paths[v] = Path(checkpoints[v])
+        elif v == "full" or (mdir / "ablation" / f"{v}.safetensors").is_file():
+            paths[v] = _checkpoint(mdir, v)
     preds: dict[str, dict[str, NDArray[np.float32]]] = {}
     bar = _bar(len(paths), "Rust decoder inference", progress)
     deform_scale: dict[str, NDArray[np.float32]] = {}
@@ -202,6 +220,12 @@ def run_pipeline_demo(
     offline = offline_table({name: results(main_variant, s) for name, s in splits.items()})
     ablation_rows = [(_ROW_NAMES.get(v, v), results(v, "train"), results(v, "validation")) for v in preds]
     ablation = ablation_table(ablation_rows)
+    tm = split_of == "test"
+    goals = offline_goals(
+        ds.episode_index[tm], wrench_pred=preds[main_variant]["wrench"][tm], wrench_target=ds.wrench[tm],
+        fstar_pred=preds[main_variant]["fstar"][tm], fstar_reference=ref[tm], eligible=eligible[tm],
+        groups=ds.episode_values("condition")[tm], n_resamples=1000,
+    )
     t0 = lap("tables", t0)
 
     # 6. controller replay and crossing analysis on the recorded test episodes
@@ -253,7 +277,8 @@ def run_pipeline_demo(
         "replay": _replay_rows(rep, cross, ds),
         "crossing": {k: (float(v) if isinstance(v, (int, float, np.floating, np.integer)) else v) for k, v in cross.summary.items()},
         "closed_loop": closed_rows,
-        "tables": {"offline": offline.to_markdown(), "ablation": ablation.to_markdown()},
+        "tables": {"offline": offline.to_markdown(), "ablation": ablation.to_markdown(), "goals": goals.table.to_markdown()},
+        "offline_goals": goals.rows,
         "figures": figures,
         "seconds": timings,
     }

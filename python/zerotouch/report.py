@@ -5,6 +5,9 @@
 - :func:`offline_table` renders Table I of the paper: Output | Metric | Train |
   Val | Test, with a header row of episode counts per split and rows Fx ... Mz
   MAE, Deformation MAE [normalized], F* Episode MAE and Signed error.
+- :func:`offline_goals` checks the relative offline goals (F* episode MAE and ``Fz``
+  MAE on contact frames, each at most 10 % of the split's mean magnitude) overall and
+  per group (e.g. per test shift), with bootstrap intervals.
 - :func:`ablation_table` renders Table II: Model | Train Fz MAE | Val Fz MAE |
   ΔVal %, where Δ is :func:`~zerotouch.metrics.reduction_percent` relative to the
   first (baseline) row.
@@ -33,7 +36,7 @@ from zerotouch.metrics import (
 if TYPE_CHECKING:
     import pandas as pd  # type: ignore[import-untyped]
 
-__all__ = ["Table", "evaluate_split", "offline_table", "ablation_table"]
+__all__ = ["Table", "evaluate_split", "offline_table", "ablation_table", "offline_goals", "GoalReport"]
 
 
 def evaluate_split(
@@ -83,6 +86,117 @@ def evaluate_split(
         fz=fz,
     )
     return acc.compute()
+
+
+@dataclass(frozen=True)
+class GoalReport:
+    """What :func:`offline_goals` returns.
+
+    Attributes:
+        rows: one dict per (group, metric): ``group``, ``metric`` (``"Fz"`` or
+            ``"fstar"``), ``episodes``, ``mae``, ``low``, ``high`` (bootstrap
+            interval), ``scale`` (mean magnitude), ``relative`` (= mae / scale),
+            ``relative_low``, ``relative_high``, ``goal`` and ``met``
+            (``relative <= goal``).
+        table: the rows as a :class:`Table` (``kind="goals"``).
+    """
+
+    rows: list[dict[str, Any]]
+    table: Table
+
+
+def offline_goals(
+    episode_index: Any,
+    *,
+    wrench_pred: Any,
+    wrench_target: Any,
+    fstar_pred: Any,
+    fstar_reference: Any,
+    eligible: Any,
+    groups: Any = None,
+    goal: float = 0.10,
+    contact_threshold: float = 0.2,
+    n_resamples: int = 2000,
+    confidence: float = 0.95,
+    seed: int = 0,
+    digits: int = 3,
+) -> GoalReport:
+    """The relative offline goals, overall and per group, with bootstrap intervals.
+
+    - ``Fz``: episode-level ``Fz`` MAE over the contact frames
+      (``|Fz| > contact_threshold``), relative to the mean ``|Fz|`` of those frames;
+    - ``fstar``: F* episode MAE (:func:`evaluate_split` on the eligible frames),
+      relative to the mean ``|F*|`` of the episodes' references.
+
+    Args:
+        episode_index: (N,) int64 episode id per frame.
+        wrench_pred, wrench_target: (N, 6) wrench prediction and target.
+        fstar_pred, fstar_reference: (N,) per-frame F* prediction and reference
+            (NaN = none).
+        eligible: (N,) bool frames whose F* prediction counts (pre-contact).
+        groups: optional (N,) group label per frame (e.g. the episode's test
+            ``condition``); every group gets its rows after the ``all`` rows.
+        goal: the relative goal (0.10 = 10 %).
+        contact_threshold: contact threshold in N.
+        n_resamples, confidence, seed: bootstrap settings (episode resampling).
+        digits: decimals shown in the table.
+
+    Returns:
+        A :class:`GoalReport`.
+    """
+    import numpy as np
+
+    _check_ci_args(n_resamples, confidence)
+    ep = np.asarray(episode_index)
+    wp, wt = np.asarray(wrench_pred), np.asarray(wrench_target)
+    fp, fr, el = np.asarray(fstar_pred), np.asarray(fstar_reference), np.asarray(eligible, dtype=bool)
+    n = ep.shape[0]
+    for name, a, shape in (("wrench_pred", wp, (n, 6)), ("wrench_target", wt, (n, 6)), ("fstar_pred", fp, (n,)),
+                           ("fstar_reference", fr, (n,)), ("eligible", el, (n,))):
+        if a.shape != shape:
+            raise InvalidInputError(f"{name}: expected shape {shape}, found {a.shape}")
+    grp = np.full(n, "all", dtype=object) if groups is None else np.asarray(groups, dtype=object)
+    if grp.shape != (n,):
+        raise InvalidInputError(f"groups: expected shape {(n,)}, found {grp.shape}")
+    names = ["all"] + sorted({str(g) for g in grp}) if groups is not None else ["all"]
+    rows: list[dict[str, Any]] = []
+    for g in names:
+        m = np.ones(n, bool) if g == "all" else grp.astype(str) == g
+        contact = m & (np.abs(wt[:, 2]) > contact_threshold)
+        fz_res = evaluate_split(ep[m], wrench_pred=wp[m], wrench_target=wt[m], mask=contact[m])
+        fs_res = evaluate_split(ep[m], fstar_pred=fp[m], fstar_reference=fr[m], eligible=el[m])
+        ref_ep: dict[int, float] = {}
+        for e, f in zip(ep[m & np.isfinite(fr)], fr[m & np.isfinite(fr)]):
+            ref_ep.setdefault(int(e), abs(float(f)))
+        for metric, res, key, scale in (
+            ("Fz", fz_res, "Fz", float(np.mean(np.abs(wt[contact, 2]))) if contact.any() else math.nan),
+            ("fstar", fs_res, "fstar_mae", float(np.mean(list(ref_ep.values()))) if ref_ep else math.nan),
+        ):
+            agg = res.aggregates()
+            mae = float(agg.get(key, math.nan))
+            lo, hi = (math.nan, math.nan)
+            if key in agg:
+                lo, hi = bootstrap_ci(res.per_episode(key), n_resamples=n_resamples, confidence=confidence, seed=seed)
+            rel = mae / scale if scale and math.isfinite(scale) else math.nan
+            rows.append({
+                "group": g, "metric": metric, "episodes": int(res.n_episodes), "mae": mae, "low": float(lo), "high": float(hi),
+                "scale": scale, "relative": rel, "relative_low": float(lo) / scale if scale else math.nan,
+                "relative_high": float(hi) / scale if scale else math.nan, "goal": goal, "met": bool(rel <= goal),
+            })
+    metric_md = {"Fz": ("Fz MAE, contact frames [N]", r"$F_z$ MAE, contact frames [N]"),
+                 "fstar": ("F* episode MAE [N]", r"$F^\star$ episode MAE [N]")}
+    labels = [[(r["group"], _tex(r["group"])), metric_md[r["metric"]], (str(r["episodes"]), str(r["episodes"])),
+               ("yes" if r["met"] else "**no**", "yes" if r["met"] else r"\textbf{no}")] for r in rows]
+    cells = [[_Cell(r["mae"], (r["low"], r["high"]), digits=digits), _Cell(r["scale"], digits=digits),
+              _Cell(100 * r["relative"], (100 * r["relative_low"], 100 * r["relative_high"]), digits=1)] for r in rows]
+    cols = ["Split", "Metric", "Episodes", f"<= {100 * goal:g} %", "MAE [95 % CI]", "Mean |.|", "Relative [%]"]
+    table = Table(
+        kind="goals", labels=labels, cells=cells, columns=cols,
+        latex_header=[" & ".join(rf"\textbf{{{_tex(c)}}}" for c in cols) + r" \\"],
+        rules=tuple(i for i in range(2, len(rows), 2)), frame_columns=["MAE", "Mean |.|", "Relative [%]"],
+        index_names=["Split", "Metric", "Episodes", "Met"], attrs={"goal": goal},
+    )
+    return GoalReport(rows=rows, table=table)
 
 
 _LATEX_SPECIAL = {
@@ -499,11 +613,15 @@ def demo_report_markdown(m: dict[str, Any], closed_rows: list[dict[str, Any]]) -
         f"Dataset: {m['dataset']['frames']} frames; episodes {m['dataset']['episodes']} "
         f"(LeRobot v3.0 at `{m['dataset']['root']}`). F* labels: {m['fstar_labels']['eligible']} of "
         f"{m['fstar_labels']['episodes']} episodes eligible.\n",
-        "Visual tokens come from the frozen random patch encoder (`zerotouch.encoders.PatchEncoder`), "
-        "a stand-in for DINOv2 ViT-S/14; the decoders are the bundled checkpoints trained on simulated "
-        "data (`scripts/train_bundled_checkpoint.py`); all inference below runs in the Rust core.\n",
+        "Visual tokens come from the bundled model's DINOv2-architecture encoder (patch 8, trained on "
+        "simulated wrist renders jointly with the full decoder; `scripts/train_bundled_model.py`), run in "
+        "Rust by `zerotouch.VisualEncoder`; the decoders are the bundled ones. All inference below, the "
+        "closed loop included, runs in the Rust core from the rendered pixels.\n",
         "## Offline evaluation (full model)\n",
         m["tables"]["offline"],
+        *(["\n## Offline goals on the test split, overall and per shift (full model)\n",
+           "Goal: each error at most 10 % of the split's mean magnitude; 95 % episode-bootstrap intervals.\n",
+           m["tables"]["goals"]] if "goals" in m["tables"] else []),
         "\n## Ablation (Fz MAE, N)\n",
         m["tables"]["ablation"],
         "\n## Controller replay and force crossing (test episodes)\n",

@@ -1,28 +1,44 @@
-"""Train, select and export ZeroTouch decoders on a grasp dataset (CPU-sized).
+"""Train, select and export ZeroTouch models on a grasp dataset (CPU-sized).
 
 The recipe of the paper, at a size that trains on a 2-core CPU:
 
-* inputs: visual tokens of the wrist images (:class:`zerotouch.encoders.PatchEncoder`
-  here; DINOv2 ViT-S/14 tokens on real data), the gripper closure and the gravity
-  direction in the gripper frame;
+* inputs: the 64x64 wrist images, the gripper closure and the gravity direction in
+  the gripper frame;
+* a visual encoder of the DINOv2 architecture (``transformers.Dinov2Model``, patch 8,
+  a few layers; :class:`EncoderConfig`) whose patch tokens feed the decoder; the
+  images are preprocessed exactly as :meth:`zerotouch.VisualEncoder.encode` does at
+  ``shortest_edge = crop_size = image_size`` (rescale by 1/255, ImageNet mean/std);
 * targets: the recorded wrench, the tactile deformation/contact maps (tactile-map
   variants) and the episode's F* label (:func:`zerotouch.labels.extract_fstar` on the
   recorded ``Fz`` and gripper traces), supervising F* on the eligible pre-contact
-  frames only;
+  frames only (:func:`zerotouch.labels.precontact_mask`), which are the frames the
+  termination controller reads F* from;
 * normalization statistics from the training split only
   (:func:`zerotouch.nn.compute_normalization`);
-* the losses of :func:`zerotouch.nn.decoder_losses`, AdamW with a cosine schedule;
-* checkpoint selection on the validation split: the epoch with the lowest
-  episode-averaged validation ``Fz`` MAE is kept and exported.
+* the losses of :func:`zerotouch.nn.decoder_losses`, AdamW with warm-up and a cosine
+  schedule over a step budget and/or a wall-time budget;
+* checkpoint selection on the validation split (:func:`selection_score`).
+
+Two stages (``scripts/train_bundled_model.py``):
+
+1. :func:`train_joint` trains the encoder and the ``full`` decoder end to end on the
+   images;
+2. the encoder is then frozen, its tokens cached (:func:`encode_images`), and
+   :func:`train` trains each ablation variant on the cached tokens.
+
+:func:`pretrain_encoder` is the alternative of the paper's frozen DINOv2: a
+self-supervised masked-patch reconstruction on the simulated images only (no
+force), after which the encoder is frozen.
 """
 
 from __future__ import annotations
 
 import copy
 import json
+import math
 import time
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -30,50 +46,122 @@ import numpy as np
 from numpy.typing import NDArray
 
 from zerotouch.datasets.lerobot import GraspDataset
-from zerotouch.encoders import PatchEncoder
-from zerotouch.metrics import wrench_mae
 
-__all__ = ["TrainConfig", "TrainResult", "TrainingData", "prepare", "train", "encode_images", "fstar_targets"]
+__all__ = [
+    "EncoderConfig",
+    "TrainConfig",
+    "TrainResult",
+    "TrainingData",
+    "prepare",
+    "train",
+    "train_joint",
+    "pretrain_encoder",
+    "encode_images",
+    "fstar_targets",
+    "predict_torch",
+    "selection_score",
+    "IMAGENET_MEAN",
+    "IMAGENET_STD",
+]
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    """Size of the DINOv2-architecture visual encoder (``transformers.Dinov2Config``).
+
+    Attributes:
+        image_size: side of the (square) wrist image, pixels; also the position
+            embedding grid (``image_size / patch_size`` squared).
+        patch_size: patch side, pixels.
+        hidden_size: token width (the decoder's ``visual_dim``).
+        num_hidden_layers, num_attention_heads, mlp_ratio: transformer size.
+        layerscale_value: initial layer-scale of each residual branch.
+    """
+
+    image_size: int = 64
+    patch_size: int = 8
+    hidden_size: int = 128
+    num_hidden_layers: int = 3
+    num_attention_heads: int = 4
+    mlp_ratio: int = 4
+    layerscale_value: float = 0.1
+
+    def to_transformers(self) -> Any:
+        """The ``transformers.Dinov2Config``."""
+        from transformers import Dinov2Config
+
+        if self.image_size % self.patch_size or self.hidden_size % self.num_attention_heads:
+            raise ValueError(
+                "image_size, hidden_size: expected multiples of patch_size and num_attention_heads, "
+                f"found {self.image_size}, {self.hidden_size}"
+            )
+        return Dinov2Config(
+            image_size=self.image_size, patch_size=self.patch_size, hidden_size=self.hidden_size,
+            num_hidden_layers=self.num_hidden_layers, num_attention_heads=self.num_attention_heads,
+            mlp_ratio=self.mlp_ratio, layerscale_value=self.layerscale_value, hidden_act="gelu",
+        )
+
+    def build(self, seed: int = 0) -> Any:
+        """A freshly initialised ``transformers.Dinov2Model`` (seeded)."""
+        import torch
+        from transformers import Dinov2Model
+
+        torch.manual_seed(seed)
+        return Dinov2Model(self.to_transformers())
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Model size and optimisation settings (defaults: small enough for 2 CPU cores).
+    """Decoder size and optimisation settings (defaults: fast enough for 2 CPU cores).
 
     Attributes:
         variant: decoder variant (``full``, ``tactile_map``, ``attention_film``,
             ``pooled_rgb``, ``state_only``).
         dim, depth, heads, mlp_ratio, state_hidden, latent_dim: decoder size
             (:class:`zerotouch.nn.DecoderConfig`).
-        epochs: passes over the training frames.
+        epochs: upper bound on passes over the training frames.
         batch_size: frames per step.
-        lr: peak AdamW learning rate (cosine decay to 5 %).
+        lr: peak AdamW learning rate (warm-up, then cosine decay to 5 %).
+        encoder_lr: peak learning rate of the encoder (joint training only).
         weight_decay: AdamW weight decay.
+        fstar_weight: weight of the F* loss term.
+        time_budget: wall-time limit of the optimisation in seconds (None: none);
+            the schedule follows whichever of steps and time runs out first.
+        eval_every: validation passes per epoch (checkpoint selection candidates).
+        augment: random brightness/contrast/colour jitter of the images (joint).
         seed: torch / shuffling seed.
         threads: torch intra-op threads.
     """
 
     variant: str = "full"
-    dim: int = 32
-    depth: int = 1
-    heads: int = 2
+    dim: int = 64
+    depth: int = 2
+    heads: int = 4
     mlp_ratio: int = 2
-    state_hidden: int = 32
-    latent_dim: int = 32
-    epochs: int = 6
+    state_hidden: int = 64
+    latent_dim: int = 64
+    epochs: int = 20
     batch_size: int = 64
     lr: float = 2e-3
+    encoder_lr: float = 1e-3
     weight_decay: float = 1e-4
+    fstar_weight: float = 2.0
+    time_budget: float | None = None
+    eval_every: int = 1
+    augment: bool = True
     seed: int = 0
     threads: int = 2
 
-    def decoder_config(self) -> Any:
+    def decoder_config(self, visual_dim: int) -> Any:
         """The :class:`zerotouch.nn.DecoderConfig` of this run."""
         from zerotouch.nn import DecoderConfig
 
         return DecoderConfig(
-            variant=self.variant, dim=self.dim, depth=self.depth, heads=self.heads, mlp_ratio=self.mlp_ratio,
-            state_hidden=self.state_hidden, latent_dim=self.latent_dim,
+            variant=self.variant, visual_dim=visual_dim, dim=self.dim, depth=self.depth, heads=self.heads,
+            mlp_ratio=self.mlp_ratio, state_hidden=self.state_hidden, latent_dim=self.latent_dim,
         )
 
 
@@ -82,14 +170,15 @@ class TrainingData:
     """Model-ready arrays of one split.
 
     Attributes:
-        visual: (N, T, 384) float16 visual tokens.
+        visual: (N, T, D) float16 visual tokens, or None (joint training reads ``images``).
         gripper, gravity, wrench, deformation, contact: per-frame inputs and targets.
         fstar: (N,) per-frame F* label of the frame's episode (NaN: none).
         fstar_mask: (N,) bool, the frames supervising F* (pre-contact, eligible).
         episode_index: (N,) int64.
+        images: (N, H, W, 3) uint8 wrist images, or None.
     """
 
-    visual: NDArray[np.float16]
+    visual: NDArray[np.float16] | None
     gripper: NDArray[np.float32]
     gravity: NDArray[np.float32]
     wrench: NDArray[np.float32]
@@ -98,25 +187,33 @@ class TrainingData:
     fstar: NDArray[np.float32]
     fstar_mask: NDArray[np.bool_]
     episode_index: NDArray[np.int64]
+    images: NDArray[np.uint8] | None = None
 
     def __len__(self) -> int:
         return int(self.gripper.shape[0])
 
     def take(self, index: NDArray[np.integer[Any]] | slice) -> TrainingData:
         """The frames at ``index`` (e.g. ``slice(None, None, 2)`` for every other frame)."""
-        return TrainingData(*(getattr(self, f)[index] for f in self.__dataclass_fields__))
+        return TrainingData(*(None if getattr(self, f) is None else getattr(self, f)[index] for f in self.__dataclass_fields__))
+
+    def with_visual(self, visual: NDArray[Any]) -> TrainingData:
+        """A copy holding ``visual`` tokens (and no images)."""
+        return replace(self, visual=np.asarray(visual, dtype=np.float16), images=None)
 
 
 @dataclass
 class TrainResult:
-    """What :func:`train` returns.
+    """What :func:`train` / :func:`train_joint` return.
 
     Attributes:
         model: the selected ``zerotouch.nn.ZeroTouchDecoder`` (eval mode).
         config: the run's :class:`TrainConfig`.
-        best_epoch: selected epoch (0-based).
-        history: per-epoch dicts (train loss terms, validation Fz MAE, seconds).
+        best_epoch: index into ``history`` of the selected checkpoint (the 0-based
+            epoch when ``eval_every == 1``).
+        history: per-evaluation dicts (train loss terms, validation scores, seconds).
         seconds: wall time.
+        encoder: the selected ``transformers.Dinov2Model`` (joint training) or None.
+        steps: optimisation steps taken.
     """
 
     model: Any
@@ -124,29 +221,79 @@ class TrainResult:
     best_epoch: int
     history: list[dict[str, float]] = field(default_factory=list)
     seconds: float = 0.0
+    encoder: Any = None
+    steps: int = 0
 
     def export(self, path: str | Path, **kwargs: Any) -> Path:
-        """Export the selected model (``ZeroTouchDecoder.export``) and return the path."""
+        """Export the selected decoder (``ZeroTouchDecoder.export``) and return the path."""
         self.model.export(path, **kwargs)
         return Path(path)
 
 
-def encode_images(ds: GraspDataset, encoder: PatchEncoder | None = None, *, batch: int = 512) -> NDArray[np.float16]:
-    """Visual tokens of every frame of ``ds`` (decoded lazily, in chunks).
+# ----------------------------------------------------------------------------- data
+
+
+def pixel_values(images: NDArray[np.uint8]) -> Any:
+    """(B, H, W, 3) uint8 -> (B, 3, H, W) float32 torch tensor, DINOv2-normalised.
+
+    The same values as ``zerotouch.VisualEncoder.preprocess`` at
+    ``shortest_edge = crop_size = H`` for square ``H x H`` images.
+    """
+    import torch
+
+    x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float().div_(255.0)
+    mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
+    std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
+    return (x - mean) / std
+
+
+def _augment(images: NDArray[np.uint8], rng: np.random.Generator) -> NDArray[np.uint8]:
+    """Per-image random brightness, contrast and colour gains (+-12 %)."""
+    b = images.shape[0]
+    x = images.astype(np.float32)
+    gain = rng.uniform(0.88, 1.12, (b, 1, 1, 3)).astype(np.float32)
+    contrast = rng.uniform(0.88, 1.12, (b, 1, 1, 1)).astype(np.float32)
+    mean = x.mean(axis=(1, 2, 3), keepdims=True)
+    x = (x - mean) * contrast + mean
+    x = x * gain + rng.uniform(-10, 10, (b, 1, 1, 1)).astype(np.float32)
+    return np.clip(x + 0.5, 0, 255).astype(np.uint8)
+
+
+def encode_images(images: NDArray[np.uint8] | GraspDataset, encoder: Any = None, *, batch: int = 256) -> NDArray[np.float16]:
+    """Visual tokens of many images with a frozen encoder (in chunks).
 
     Args:
-        ds: a dataset with a wrist image feature.
-        encoder: the frozen encoder (default :class:`PatchEncoder` with patch 16).
-        batch: frames per chunk.
+        images: (N, H, W, 3) uint8 images, or a dataset (its wrist images).
+        encoder: a ``transformers.Dinov2Model`` (patch tokens of
+            ``last_hidden_state[:, 1:]``), or any callable ``images -> (B, T, D)``
+            (e.g. :class:`zerotouch.encoders.ModelEncoder`); None: the bundled
+            model's encoder (:func:`zerotouch.encoders.bundled_encoder`).
+        batch: images per chunk.
 
     Returns:
-        (N, T, 384) float16 tokens.
+        (N, T, D) float16 tokens.
     """
-    enc = encoder or PatchEncoder(patch=16)
+    if encoder is None:
+        from zerotouch.encoders import bundled_encoder
+
+        encoder = bundled_encoder()
+    ds = images if isinstance(images, GraspDataset) else None
+    n = len(ds) if ds is not None else int(np.asarray(images).shape[0])
     chunks = []
-    for s in range(0, len(ds), batch):
-        idx = np.arange(s, min(len(ds), s + batch))
-        chunks.append(enc(ds.images(idx)).astype(np.float16))
+    torch_model = hasattr(encoder, "embeddings")
+    if torch_model:
+        import torch
+
+        encoder.eval()
+    for s in range(0, n, batch):
+        idx = np.arange(s, min(n, s + batch))
+        img = ds.images(idx) if ds is not None else np.asarray(images)[idx]  # type: ignore[index]
+        if torch_model:
+            with torch.no_grad():
+                tok = encoder(pixel_values=pixel_values(img)).last_hidden_state[:, 1:].numpy()
+        else:
+            tok = np.asarray(encoder(img))
+        chunks.append(tok.astype(np.float16))
     return np.concatenate(chunks, axis=0)
 
 
@@ -174,30 +321,75 @@ def fstar_targets(ds: GraspDataset) -> tuple[NDArray[np.float32], NDArray[np.boo
     return fstar, mask, lab
 
 
-def prepare(ds: GraspDataset, visual: NDArray[Any] | None = None, *, encoder: PatchEncoder | None = None) -> TrainingData:
-    """Arrays for training/evaluation from a dataset (images encoded unless given).
+def prepare(
+    ds: GraspDataset, visual: NDArray[Any] | None = None, *, encoder: Any = "bundled", images: bool = False
+) -> TrainingData:
+    """Arrays for training/evaluation from a dataset.
 
     Args:
         ds: the dataset (one split).
-        visual: precomputed (N, T, 384) tokens, or None to encode the images.
-        encoder: encoder used when ``visual`` is None.
+        visual: precomputed (N, T, D) tokens, or None.
+        encoder: encode the images with it when ``visual`` is None (see
+            :func:`encode_images`; ``"bundled"``: the bundled model's encoder);
+            None and no ``visual``: no tokens (e.g. for :func:`train_joint`).
+        images: also keep the decoded (N, H, W, 3) uint8 images (joint training).
 
     Returns:
         A :class:`TrainingData`.
     """
     if ds.deformation is None or ds.contact is None:
         raise ValueError("ds: expected tactile deformation and contact features, found none")
-    vis = encode_images(ds, encoder) if visual is None else np.asarray(visual, dtype=np.float16)
+    if visual is not None:
+        vis: NDArray[np.float16] | None = np.asarray(visual, dtype=np.float16)
+    elif encoder is not None:
+        vis = encode_images(ds, None if isinstance(encoder, str) and encoder == "bundled" else encoder)
+    else:
+        vis = None
     fstar, mask, _ = fstar_targets(ds)
     return TrainingData(
         visual=vis, gripper=ds.gripper.astype(np.float32), gravity=ds.gravity.astype(np.float32),
         wrench=ds.wrench.astype(np.float32), deformation=ds.deformation.astype(np.float32),
         contact=ds.contact.astype(np.float32), fstar=fstar, fstar_mask=mask, episode_index=ds.episode_index,
+        images=ds.images() if images else None,
     )
 
 
-def predict_torch(model: Any, data: TrainingData, *, batch: int = 256) -> dict[str, NDArray[np.float32]]:
-    """Run a PyTorch decoder over ``data`` (eval mode, no grad).
+# ----------------------------------------------------------------------------- evaluation
+
+
+def _episode_mae(pred: NDArray[Any], target: NDArray[Any], episode: NDArray[Any], mask: NDArray[Any] | None = None) -> float:
+    """Mean over episodes of the per-episode mean absolute error (masked frames only)."""
+    err = np.abs(np.asarray(pred, np.float64) - np.asarray(target, np.float64))
+    ep = np.asarray(episode)
+    if mask is not None:
+        err, ep = err[mask], ep[mask]
+    if err.size == 0:
+        return math.nan
+    ids, inv = np.unique(ep, return_inverse=True)
+    return float(np.mean(np.bincount(inv, weights=err) / np.bincount(inv)))
+
+
+def selection_score(pred: dict[str, NDArray[np.float32]], data: TrainingData, contact_threshold: float = 0.2) -> dict[str, float]:
+    """Validation scores used for checkpoint selection.
+
+    ``fz_mae``: episode-averaged ``Fz`` MAE on the contact frames
+    (``|Fz| > contact_threshold``); ``fstar_mae``: episode-averaged F* MAE on the
+    F*-supervised (pre-contact) frames; ``score``: their sum, each divided by the
+    split's mean ``|Fz|`` on contact frames and mean ``|F*|`` -- the two relative
+    errors of the offline goals, weighted equally.
+    """
+    fz = data.wrench[:, 2]
+    contact = np.abs(fz) > contact_threshold
+    fz_mae = _episode_mae(pred["wrench"][:, 2], fz, data.episode_index, contact)
+    fs_mae = _episode_mae(pred["fstar"], data.fstar, data.episode_index, data.fstar_mask)
+    fz_scale = float(np.mean(np.abs(fz[contact]))) if contact.any() else 1.0
+    fs_scale = float(np.mean(np.abs(data.fstar[data.fstar_mask]))) if data.fstar_mask.any() else 1.0
+    score = fz_mae / fz_scale + (fs_mae / fs_scale if math.isfinite(fs_mae) else 0.0)
+    return {"fz_mae": fz_mae, "fstar_mae": fs_mae, "fz_rel": fz_mae / fz_scale, "fstar_rel": fs_mae / fs_scale, "score": score}
+
+
+def predict_torch(model: Any, data: TrainingData, *, batch: int = 256, encoder: Any = None) -> dict[str, NDArray[np.float32]]:
+    """Run a PyTorch decoder (and encoder, for image data) over ``data`` (eval, no grad).
 
     Returns:
         ``wrench`` (N, 6), ``fstar`` (N,), ``latent`` (N, Dz) and, for dense
@@ -206,15 +398,19 @@ def predict_torch(model: Any, data: TrainingData, *, batch: int = 256) -> dict[s
     import torch
 
     model.eval()
+    if encoder is not None:
+        encoder.eval()
     out: dict[str, list[NDArray[np.float32]]] = {}
     with torch.no_grad():
         for s in range(0, len(data), batch):
             sl = slice(s, s + batch)
-            o = model(
-                torch.from_numpy(data.visual[sl].astype(np.float32)),
-                torch.from_numpy(data.gripper[sl]),
-                torch.from_numpy(data.gravity[sl]),
-            )
+            if encoder is not None:
+                assert data.images is not None
+                vis = encoder(pixel_values=pixel_values(data.images[sl])).last_hidden_state[:, 1:]
+            else:
+                assert data.visual is not None
+                vis = torch.from_numpy(data.visual[sl].astype(np.float32))
+            o = model(vis, torch.from_numpy(data.gripper[sl]), torch.from_numpy(data.gravity[sl]))
             out.setdefault("wrench", []).append(o.wrench.numpy())
             out.setdefault("fstar", []).append(o.fstar.numpy())
             out.setdefault("latent", []).append(o.latent.numpy())
@@ -222,6 +418,127 @@ def predict_torch(model: Any, data: TrainingData, *, batch: int = 256) -> dict[s
                 out.setdefault("deformation", []).append((o.deformation * model.norm.deform_scale).numpy())
                 out.setdefault("contact", []).append(o.contact.numpy())
     return {k: np.concatenate(v) for k, v in out.items()}
+
+
+# ----------------------------------------------------------------------------- optimisation
+
+
+class _Schedule:
+    """Warm-up then cosine to 5 %, over whichever of the step and time budgets ends first."""
+
+    def __init__(self, total_steps: int, budget: float | None, warmup: int = 50) -> None:
+        self.total = max(1, total_steps)
+        self.budget = budget
+        self.warmup = warmup
+        self.t0 = time.perf_counter()
+        self.step = 0
+
+    def progress(self) -> float:
+        p = self.step / self.total
+        if self.budget is not None:
+            p = max(p, (time.perf_counter() - self.t0) / self.budget)
+        return min(1.0, p)
+
+    def factor(self) -> float:
+        if self.step < self.warmup:
+            return (self.step + 1) / self.warmup
+        return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * self.progress()))
+
+
+def _batches(n: int, batch: int, rng: np.random.Generator) -> Iterator[NDArray[np.int64]]:
+    perm = rng.permutation(n)
+    for k in range(max(1, n // batch)):
+        yield np.sort(perm[k * batch : (k + 1) * batch])
+
+
+def _fit(
+    step_fn: Callable[[NDArray[np.int64]], dict[str, float]],
+    evaluate: Callable[[], dict[str, float]],
+    snapshot: Callable[[], Any],
+    params: list[Any],
+    groups: list[dict[str, Any]],
+    n: int,
+    config: TrainConfig,
+    desc: str,
+    progress: bool,
+    log: Callable[[str], None] | None,
+) -> tuple[Any, int, list[dict[str, float]], int]:
+    import torch
+
+    rng = np.random.default_rng(config.seed)
+    opt = torch.optim.AdamW(groups, weight_decay=config.weight_decay)
+    base = [g["lr"] for g in opt.param_groups]
+    steps_per_epoch = max(1, n // config.batch_size)
+    sched = _Schedule(steps_per_epoch * config.epochs, config.time_budget)
+    evals_at = {int(round(steps_per_epoch * (j + 1) / max(1, config.eval_every))) for j in range(max(1, config.eval_every))}
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=sched.total, desc=desc, leave=False)
+    best: tuple[float, int, Any] = (math.inf, -1, None)
+    history: list[dict[str, float]] = []
+    done = False
+    epoch = 0
+    while not done and epoch < config.epochs:
+        sums: dict[str, float] = {}
+        count = 0
+        for k, idx in enumerate(_batches(n, config.batch_size, rng)):
+            f = sched.factor()
+            for g, lr in zip(opt.param_groups, base):
+                g["lr"] = lr * f
+            opt.zero_grad(set_to_none=True)
+            terms = step_fn(idx)
+            torch.nn.utils.clip_grad_norm_(params, 1.0)
+            opt.step()
+            sched.step += 1
+            count += 1
+            for name, v in terms.items():
+                sums[name] = sums.get(name, 0.0) + v
+            if bar is not None:
+                bar.update(1)
+            done = sched.progress() >= 1.0
+            if (k + 1) in evals_at or done:
+                row: dict[str, float] = {"epoch": epoch + (k + 1) / steps_per_epoch, "step": float(sched.step)}
+                row.update({f"train_{name}": v / count for name, v in sums.items()})
+                row.update({f"val_{name}": v for name, v in evaluate().items()})
+                row["seconds"] = time.perf_counter() - sched.t0
+                history.append(row)
+                if log is not None:
+                    log(json.dumps({key: round(v, 4) for key, v in row.items()}))
+                if best[2] is None or row["val_score"] < best[0]:
+                    best = (row["val_score"], len(history) - 1, snapshot())
+                sums, count = {}, 0
+            if done:
+                break
+        epoch += 1
+    if bar is not None:
+        bar.close()
+    return best[2], best[1], history, sched.step
+
+
+def _loss_terms(model: Any, out: Any, data: TrainingData, idx: NDArray[np.int64], config: TrainConfig) -> tuple[Any, dict[str, float]]:
+    import torch
+
+    from zerotouch.nn import LossWeights, decoder_losses
+
+    t = lambda a: torch.from_numpy(np.ascontiguousarray(a))  # noqa: E731
+    loss, terms = decoder_losses(
+        model, out, wrench=t(data.wrench[idx]), deformation=t(data.deformation[idx]), contact=t(data.contact[idx]),
+        fstar=t(np.nan_to_num(data.fstar[idx])), fstar_mask=t(data.fstar_mask[idx]),
+        weights=LossWeights(fstar=config.fstar_weight),
+    )
+    return loss, {k: float(v) for k, v in terms.items()}
+
+
+def _new_decoder(config: TrainConfig, visual_dim: int, data: TrainingData) -> Any:
+    from zerotouch.nn import ZeroTouchDecoder, compute_normalization
+
+    model = ZeroTouchDecoder(config.decoder_config(visual_dim))
+    model.set_normalization(
+        compute_normalization(data.gripper, data.wrench, data.fstar, data.deformation, fstar_mask=data.fstar_mask)
+    )
+    return model
 
 
 def train(
@@ -232,85 +549,177 @@ def train(
     progress: bool = True,
     log: Callable[[str], None] | None = None,
 ) -> TrainResult:
-    """Train one decoder variant and select the best epoch on validation ``Fz`` MAE.
+    """Train one decoder variant on frozen visual tokens; select on validation.
 
     Args:
-        train_data: training split (normalization statistics come from it only).
-        val_data: validation split (checkpoint selection).
+        train_data: training split with ``visual`` tokens (normalization statistics
+            come from it only).
+        val_data: validation split (checkpoint selection by :func:`selection_score`).
         config: model and optimisation settings.
         progress: show a progress bar over steps.
-        log: optional callback receiving one line per epoch.
+        log: optional callback receiving one JSON line per evaluation.
 
     Returns:
         A :class:`TrainResult` holding the selected model.
     """
     import torch
 
-    from zerotouch.nn import LossWeights, ZeroTouchDecoder, compute_normalization, decoder_losses
-
+    if train_data.visual is None or val_data.visual is None:
+        raise ValueError("train_data, val_data: expected visual tokens (TrainingData.visual), found None")
     t0 = time.perf_counter()
     torch.set_num_threads(config.threads)
     torch.manual_seed(config.seed)
-    rng = np.random.default_rng(config.seed)
-    model = ZeroTouchDecoder(config.decoder_config())
-    stats = compute_normalization(
-        train_data.gripper, train_data.wrench, train_data.fstar, train_data.deformation, fstar_mask=train_data.fstar_mask
+    model = _new_decoder(config, int(train_data.visual.shape[-1]), train_data)
+    vis = train_data.visual
+
+    def step(idx: NDArray[np.int64]) -> dict[str, float]:
+        model.train()
+        out = model(
+            torch.from_numpy(vis[idx].astype(np.float32)), torch.from_numpy(train_data.gripper[idx]),
+            torch.from_numpy(train_data.gravity[idx]),
+        )
+        loss, terms = _loss_terms(model, out, train_data, idx, config)
+        loss.backward()
+        return terms
+
+    best, best_epoch, history, steps = _fit(
+        step, lambda: selection_score(predict_torch(model, val_data), val_data),
+        lambda: copy.deepcopy(model.state_dict()), list(model.parameters()),
+        [{"params": list(model.parameters()), "lr": config.lr}], len(train_data), config,
+        f"training {config.variant}", progress, log,
     )
-    model.set_normalization(stats)
-    opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    n = len(train_data)
-    steps_per_epoch = max(1, n // config.batch_size)
-    total = steps_per_epoch * config.epochs
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda k: 0.05 + 0.95 * 0.5 * (1 + np.cos(np.pi * min(k, total) / total)) if k >= 50 else (k + 1) / 50
+    model.load_state_dict(best)
+    model.eval()
+    return TrainResult(model=model, config=config, best_epoch=best_epoch, history=history, seconds=time.perf_counter() - t0, steps=steps)
+
+
+def train_joint(
+    train_data: TrainingData,
+    val_data: TrainingData,
+    config: TrainConfig = TrainConfig(),
+    encoder_config: EncoderConfig = EncoderConfig(),
+    *,
+    encoder: Any = None,
+    progress: bool = True,
+    log: Callable[[str], None] | None = None,
+) -> TrainResult:
+    """Train the DINOv2-architecture encoder and a decoder end to end on the images.
+
+    Args:
+        train_data: training split with ``images``.
+        val_data: validation split with ``images``.
+        config: decoder and optimisation settings.
+        encoder_config: the encoder's size (ignored when ``encoder`` is given).
+        encoder: a ``Dinov2Model`` to start from (e.g. :func:`pretrain_encoder`'s).
+        progress: show a progress bar over steps.
+        log: optional callback receiving one JSON line per evaluation.
+
+    Returns:
+        A :class:`TrainResult` with the selected decoder and ``encoder``.
+    """
+    import torch
+
+    if train_data.images is None or val_data.images is None:
+        raise ValueError("train_data, val_data: expected images (prepare(..., images=True)), found None")
+    t0 = time.perf_counter()
+    torch.set_num_threads(config.threads)
+    enc = encoder if encoder is not None else encoder_config.build(config.seed)
+    torch.manual_seed(config.seed)
+    model = _new_decoder(config, int(enc.config.hidden_size), train_data)
+    rng = np.random.default_rng(config.seed + 1)
+    images = train_data.images
+
+    def step(idx: NDArray[np.int64]) -> dict[str, float]:
+        enc.train()
+        model.train()
+        img = _augment(images[idx], rng) if config.augment else images[idx]
+        tokens = enc(pixel_values=pixel_values(img)).last_hidden_state[:, 1:]
+        out = model(tokens, torch.from_numpy(train_data.gripper[idx]), torch.from_numpy(train_data.gravity[idx]))
+        loss, terms = _loss_terms(model, out, train_data, idx, config)
+        loss.backward()
+        return terms
+
+    params = list(enc.parameters()) + list(model.parameters())
+    best, best_epoch, history, steps = _fit(
+        step, lambda: selection_score(predict_torch(model, val_data, encoder=enc), val_data),
+        lambda: (copy.deepcopy(enc.state_dict()), copy.deepcopy(model.state_dict())), params,
+        [{"params": list(enc.parameters()), "lr": config.encoder_lr}, {"params": list(model.parameters()), "lr": config.lr}],
+        len(train_data), config, f"joint encoder + {config.variant}", progress, log,
     )
+    enc.load_state_dict(best[0])
+    model.load_state_dict(best[1])
+    enc.eval()
+    model.eval()
+    return TrainResult(model=model, config=config, best_epoch=best_epoch, history=history, seconds=time.perf_counter() - t0, encoder=enc, steps=steps)
+
+
+def pretrain_encoder(
+    images: NDArray[np.uint8],
+    encoder_config: EncoderConfig = EncoderConfig(),
+    *,
+    steps: int = 1000,
+    batch_size: int = 64,
+    mask_ratio: float = 0.5,
+    lr: float = 1e-3,
+    time_budget: float | None = None,
+    seed: int = 0,
+    threads: int = 2,
+    progress: bool = True,
+) -> tuple[Any, list[dict[str, float]]]:
+    """Self-supervised pretraining on images only: masked-patch reconstruction.
+
+    A random ``mask_ratio`` of the patches is replaced by the encoder's mask token
+    (``Dinov2Model(bool_masked_pos=...)``); a linear head on the patch tokens
+    regresses the normalised pixels of every masked patch (MSE). No force, touch
+    or label is used, like a DINOv2 backbone pretrained on images alone.
+
+    Returns:
+        ``(encoder, history)``: the ``Dinov2Model`` (eval mode) and the loss history.
+    """
+    import torch
+
+    torch.set_num_threads(threads)
+    enc = encoder_config.build(seed)
+    p = encoder_config.patch_size
+    head = torch.nn.Linear(encoder_config.hidden_size, 3 * p * p)
+    params = list(enc.parameters()) + list(head.parameters())
+    opt = torch.optim.AdamW(params, lr=lr, weight_decay=1e-4)
+    sched = _Schedule(steps, time_budget)
+    rng = np.random.default_rng(seed)
+    g = encoder_config.image_size // p
+    history: list[dict[str, float]] = []
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=total, desc=f"training {config.variant}", leave=False)
-    weights = LossWeights()
-    best: tuple[float, int, dict[str, Any] | None] = (np.inf, -1, None)
-    history: list[dict[str, float]] = []
-    t = lambda a: torch.from_numpy(np.ascontiguousarray(a))  # noqa: E731
-    for epoch in range(config.epochs):
-        model.train()
-        perm = rng.permutation(n)
-        sums: dict[str, float] = {}
-        for k in range(steps_per_epoch):
-            idx = np.sort(perm[k * config.batch_size : (k + 1) * config.batch_size])
-            out = model(t(train_data.visual[idx].astype(np.float32)), t(train_data.gripper[idx]), t(train_data.gravity[idx]))
-            fstar = np.nan_to_num(train_data.fstar[idx])
-            loss, terms = decoder_losses(
-                model, out, wrench=t(train_data.wrench[idx]), deformation=t(train_data.deformation[idx]),
-                contact=t(train_data.contact[idx]), fstar=t(fstar), fstar_mask=t(train_data.fstar_mask[idx]), weights=weights,
-            )
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-            opt.step()
-            sched.step()
-            for name, v in terms.items():
-                sums[name] = sums.get(name, 0.0) + float(v)
-            if bar is not None:
-                bar.update(1)
-        pred = predict_torch(model, val_data)
-        val_fz = wrench_mae(pred["wrench"], val_data.wrench, val_data.episode_index)["Fz"]
-        row = {"epoch": float(epoch), "val_fz_mae": val_fz, "seconds": time.perf_counter() - t0}
-        row.update({f"train_{k}": v / steps_per_epoch for k, v in sums.items()})
-        history.append(row)
-        if log is not None:
-            log(json.dumps({k: round(v, 4) for k, v in row.items()}))
-        if val_fz < best[0]:
-            best = (val_fz, epoch, copy.deepcopy(model.state_dict()))
+        bar = tqdm(total=steps if time_budget is None else None, desc="pretraining encoder (masked patches)", leave=False)
+    running = 0.0
+    while sched.progress() < 1.0:
+        idx = rng.integers(0, images.shape[0], batch_size)
+        x = pixel_values(_augment(images[idx], rng))
+        target = x.unfold(2, p, p).unfold(3, p, p).permute(0, 2, 3, 1, 4, 5).reshape(batch_size, g * g, -1)
+        mask = torch.from_numpy(rng.random((batch_size, g * g)) < mask_ratio)
+        for grp in opt.param_groups:
+            grp["lr"] = lr * sched.factor()
+        out = head(enc(pixel_values=x, bool_masked_pos=mask).last_hidden_state[:, 1:])
+        loss = ((out - target) ** 2).mean(-1)[mask].mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        sched.step += 1
+        running += float(loss)
+        if sched.step % 100 == 0:
+            history.append({"step": float(sched.step), "loss": running / 100, "seconds": time.perf_counter() - sched.t0})
+            running = 0.0
+        if bar is not None:
+            bar.update(1)
     if bar is not None:
         bar.close()
-    assert best[2] is not None
-    model.load_state_dict(best[2])
-    model.eval()
-    return TrainResult(model=model, config=config, best_epoch=best[1], history=history, seconds=time.perf_counter() - t0)
+    enc.eval()
+    return enc, history
 
 
-def config_dict(config: TrainConfig) -> dict[str, Any]:
+def config_dict(config: Any) -> dict[str, Any]:
     """The run settings as a plain dict (for JSON reports)."""
     return asdict(config)

@@ -149,8 +149,9 @@ def evaluate(
               wrapped in a lambda);
             - a :class:`zerotouch.ContactDecoder`, a checkpoint path, or a bundled
               variant name (``"full"``, ...), run on the dataset's wrist images
-              (encoded with :class:`zerotouch.encoders.PatchEncoder`, as the
-              bundled models were trained).
+              (encoded with the bundled model's encoder,
+              :func:`zerotouch.encoders.bundled_encoder`, as the bundled
+              decoders were trained).
         dataset: a :class:`zerotouch.datasets.GraspDataset` or
             :class:`zerotouch.synthetic.SyntheticEpisodes`.
         split: split name (``None``: every frame).

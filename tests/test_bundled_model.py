@@ -1,0 +1,167 @@
+"""The bundled model folder, the learned-encoder training path and the offline goals.
+
+References: transformers' ``Dinov2Model`` and ``BitImageProcessor`` (the encoder and
+its preprocessing), the PyTorch twin for the decoder, numpy loops for the goals.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import zerotouch
+from zerotouch.data import BUNDLED_VARIANTS, bundled_model_dir, bundled_training_summary
+
+torch = pytest.importorskip("torch")
+transformers = pytest.importorskip("transformers")
+
+MEAN, STD = [0.485, 0.456, 0.406], [0.229, 0.224, 0.225]
+
+
+def _processor(size: int):
+    from transformers import BitImageProcessor
+
+    return BitImageProcessor(
+        do_resize=True, size={"shortest_edge": size}, resample=3, do_center_crop=True,
+        crop_size={"height": size, "width": size}, do_rescale=True, rescale_factor=1 / 255,
+        do_normalize=True, image_mean=MEAN, image_std=STD, do_convert_rgb=True,
+    )
+
+
+def _images(n: int, size: int = 64, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    base = rng.integers(0, 256, (n, size // 8, size // 8, 3)).astype(np.uint8)
+    return np.repeat(np.repeat(base, 8, axis=1), 8, axis=2) ^ rng.integers(0, 16, (n, size, size, 3)).astype(np.uint8)
+
+
+def test_bundled_folder_layout_and_size() -> None:
+    d = bundled_model_dir()
+    files = [p for p in d.rglob("*") if p.is_file()]
+    assert sum(p.stat().st_size for p in files) <= 20_000_000
+    cfg = json.loads((d / "encoder" / "config.json").read_text())
+    assert cfg["model_type"] == "dinov2" and cfg["image_size"] == 64 and cfg["patch_size"] == 8
+    assert (d / "encoder" / "model.safetensors").is_file()
+    full = zerotouch.ContactDecoder.load(str(d / "decoder.safetensors"))
+    assert full.config["variant"] == "full" and full.config["visual_dim"] == cfg["hidden_size"]
+    assert zerotouch.default_checkpoint_path() == d / "decoder.safetensors"
+    for v in BUNDLED_VARIANTS:
+        dec = zerotouch.ContactDecoder.load(str(d / "ablation" / f"{v}.safetensors"))
+        assert dec.config["variant"] == v and dec.config["visual_dim"] == cfg["hidden_size"]
+        assert zerotouch.default_checkpoint_path(v).is_file()
+    rec = bundled_training_summary()
+    for key in ("dataset", "encoder", "stage1", "ablation", "timings_seconds", "selection"):
+        assert key in rec
+    assert set(rec["ablation"]) == set(BUNDLED_VARIANTS)
+    assert len(rec["stage1"]["history"]) >= 1
+    with pytest.raises(ValueError, match="variant"):
+        zerotouch.default_checkpoint_path("nope")
+
+
+def test_bundled_encoder_matches_transformers() -> None:
+    """zerotouch.VisualEncoder on the trained weights == transformers (preprocessing included)."""
+    from transformers import Dinov2Model
+
+    from zerotouch.encoders import bundled_encoder
+
+    d = bundled_model_dir() / "encoder"
+    ref_model = Dinov2Model.from_pretrained(d).eval()
+    imgs = _images(3)
+    pix = _processor(64)(list(imgs), return_tensors="pt")["pixel_values"]
+    with torch.no_grad():
+        ref = ref_model(pixel_values=pix).last_hidden_state[:, 1:].numpy()
+    ours = bundled_encoder(num_threads=2)(imgs)
+    assert ours.shape == ref.shape == (3, 64, ref_model.config.hidden_size)
+    np.testing.assert_allclose(ours, ref, rtol=1e-4, atol=1e-4)
+    # The training-time preprocessing is the deployment one.
+    from zerotouch.training import pixel_values
+
+    np.testing.assert_allclose(pixel_values(imgs).numpy(), pix.numpy(), rtol=1e-5, atol=1e-5)
+
+
+def test_bundled_zerotouch_load_runs_the_folder() -> None:
+    d = bundled_model_dir()
+    model = zerotouch.ZeroTouch.load(d / "encoder", d / "decoder.safetensors", shortest_edge=64, crop_size=64)
+    imgs = _images(2, seed=3)
+    g, grav = np.array([0.2, 0.6], np.float32), np.array([[0, 0, -1.0], [0, 0.1, -1.0]], np.float32)
+    p = model.predict(imgs, g, grav)
+    from zerotouch.encoders import bundled_encoder
+
+    q = zerotouch.ContactDecoder.load(str(d / "decoder.safetensors")).predict(bundled_encoder()(imgs), g, grav)
+    np.testing.assert_allclose(p.wrench, q.wrench, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(p.fstar, q.fstar, rtol=1e-5, atol=1e-5)
+
+
+def _synthetic_data(n: int, seed: int):
+    from zerotouch.training import TrainingData
+
+    rng = np.random.default_rng(seed)
+    imgs = _images(n, seed=seed)
+    grip = rng.uniform(0, 1, n).astype(np.float32)
+    fz = np.where(grip > 0.5, -10 * (grip - 0.5), 0).astype(np.float32)
+    wrench = np.zeros((n, 6), np.float32)
+    wrench[:, 2] = fz
+    wrench[:, :2] = rng.normal(0, 0.1, (n, 2))
+    ep = np.repeat(np.arange(n // 8), 8)
+    fstar = (-3.0 - ep % 3).astype(np.float32)
+    return TrainingData(
+        visual=None, gripper=grip, gravity=np.tile([0, 0, -1.0], (n, 1)).astype(np.float32), wrench=wrench,
+        deformation=rng.normal(0, 0.1, (n, 18, 24, 3)).astype(np.float32), contact=(rng.random((n, 18, 24)) < 0.2).astype(np.float32),
+        fstar=fstar, fstar_mask=fz == 0, episode_index=ep.astype(np.int64), images=imgs,
+    )
+
+
+def test_joint_training_exports_a_folder_rust_reproduces(tmp_path) -> None:
+    """train_joint -> save_pretrained + export -> ZeroTouch.load matches torch end to end."""
+    from zerotouch.training import EncoderConfig, TrainConfig, predict_torch, train_joint
+
+    tr, va = _synthetic_data(64, 0), _synthetic_data(32, 1)
+    enc_cfg = EncoderConfig(hidden_size=32, num_hidden_layers=1, num_attention_heads=2)
+    cfg = TrainConfig(dim=16, depth=1, heads=2, state_hidden=16, latent_dim=16, epochs=2, batch_size=16)
+    res = train_joint(tr, va, cfg, enc_cfg, progress=False)
+    assert len(res.history) == 2 and res.history[res.best_epoch]["val_score"] == min(h["val_score"] for h in res.history)
+    np.testing.assert_allclose(res.model.norm.wrench_mean.numpy(), tr.wrench.mean(0), rtol=1e-4, atol=1e-5)
+    res.encoder.save_pretrained(tmp_path / "encoder")
+    res.export(tmp_path / "decoder.safetensors")
+    ref = predict_torch(res.model, va, encoder=res.encoder)
+    model = zerotouch.ZeroTouch.load(tmp_path / "encoder", tmp_path / "decoder.safetensors", shortest_edge=64, crop_size=64)
+    assert va.images is not None
+    p = model.predict(va.images[:8], va.gripper[:8], va.gravity[:8])
+    np.testing.assert_allclose(p.wrench, ref["wrench"][:8], rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(p.fstar, ref["fstar"][:8], rtol=1e-4, atol=1e-4)
+
+
+def test_offline_goals_against_numpy() -> None:
+    from zerotouch.report import offline_goals
+
+    rng = np.random.default_rng(5)
+    ep = np.repeat(np.arange(6), 10)
+    wt = rng.normal(0, 1, (60, 6))
+    wt[:, 2] = np.where(np.arange(60) % 10 >= 4, -rng.uniform(1, 5, 60), 0.0)
+    wp = wt + rng.normal(0, 0.3, wt.shape)
+    fr = np.repeat(-rng.uniform(3, 8, 6), 10)
+    fp = fr + rng.normal(0, 0.5, 60)
+    el = np.arange(60) % 10 < 4
+    grp = np.repeat(np.array(["a", "b", "a", "b", "b", "a"]), 10)
+    rep = offline_goals(ep, wrench_pred=wp, wrench_target=wt, fstar_pred=fp, fstar_reference=fr, eligible=el,
+                        groups=grp, n_resamples=200)
+    rows = {(r["group"], r["metric"]): r for r in rep.rows}
+    assert set(rows) == {(g, m) for g in ("all", "a", "b") for m in ("Fz", "fstar")}
+    for g in ("all", "a", "b"):
+        sel = np.ones(60, bool) if g == "all" else grp == g
+        eps = np.unique(ep[sel])
+        contact = np.abs(wt[:, 2]) > 0.2
+        fz = np.mean([np.mean(np.abs(wp[(ep == e) & contact, 2] - wt[(ep == e) & contact, 2])) for e in eps])
+        scale = np.mean(np.abs(wt[sel & contact, 2]))
+        r = rows[(g, "Fz")]
+        assert r["mae"] == pytest.approx(fz, rel=1e-6)
+        assert r["scale"] == pytest.approx(scale, rel=1e-6)
+        assert r["relative"] == pytest.approx(fz / scale, rel=1e-6)
+        assert r["low"] <= r["mae"] <= r["high"]
+        assert r["met"] == (fz / scale <= 0.10)
+        fs = rows[(g, "fstar")]
+        assert fs["scale"] == pytest.approx(np.mean(np.abs(fr[sel][::10])), rel=1e-6)
+        assert fs["episodes"] == len(eps)
+    md = rep.table.to_markdown()
+    assert "F* episode MAE" in md and "Fz MAE, contact frames" in md and md.count("\n") == 2 + 6
