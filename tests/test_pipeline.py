@@ -75,6 +75,13 @@ def test_train_export_and_rust_parity(tiny, tmp_path) -> None:
     np.testing.assert_allclose(p.deformation * scale, ref["deformation"][:40], rtol=1e-4, atol=1e-4)
 
 
+def saved_conditions(out):
+    from zerotouch.datasets import load_lerobot
+
+    ds = load_lerobot(out / "dataset")
+    return set(ds.episodes.loc[ds.episodes["split"] == "test", "condition"])
+
+
 def test_demo_writes_report(tmp_path) -> None:
     from zerotouch.pipeline import run_pipeline_demo
 
@@ -87,6 +94,9 @@ def test_demo_writes_report(tmp_path) -> None:
         assert name in m["tables"]["ablation"]
     for row in ("Fz", "Deformation", "F"):
         assert row in m["tables"]["offline"]
+    # offline goals on the test split: overall and one row pair per shift
+    assert {r["group"] for r in m["offline_goals"]} == {"all", *saved_conditions(out)}
+    assert "Offline goals" in report
     for f in m["figures"].values():
         assert (out / "figures" / f).stat().st_size > 1000
     assert len(m["closed_loop"]) == 3 * 2

@@ -30,6 +30,7 @@ def _build_parser() -> argparse.ArgumentParser:
                       help="episodes to simulate per split (default: 16 8 9)")
     demo.add_argument("--closed-loop-trials", type=int, default=3, help="closed-loop trials per condition and method")
     demo.add_argument("--seed", type=int, default=7, help="seed of the simulated dataset")
+    demo.add_argument("--model", default=None, help="model folder (encoder/, decoder.safetensors, ablation/); default: the bundled one")
     demo.add_argument("--no-progress", action="store_true", help="hide progress bars")
     demo.set_defaults(func=_demo)
     add_grasp_bench(sub)
@@ -45,11 +46,15 @@ def _demo(args: argparse.Namespace) -> int:
         episodes=tuple(args.episodes),
         closed_loop_trials=args.closed_loop_trials,
         seed=args.seed,
+        model_dir=args.model,
         progress=not args.no_progress,
     )
     print(metrics["tables"]["offline"])
     print()
     print(metrics["tables"]["ablation"])
+    if "goals" in metrics["tables"]:
+        print()
+        print(metrics["tables"]["goals"])
     print(f"\nreport: {args.out}/report.md ({metrics['seconds']['total']:.0f} s)")
     return 0
 

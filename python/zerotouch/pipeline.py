@@ -232,7 +232,7 @@ def run_pipeline_demo(
     test = split_of == "test"
     p = preds[main_variant]
     closing = {int(e): int(c) for e, c in zip(ds.episodes["episode_index"], ds.episodes["closing_start"])}
-    ctl: dict[str, Any] = {"step": gen.close_step, "closed_position": 1.0, "open_position": 0.0}
+    ctl: dict[str, Any] = {"step": _closing_step(gen), "closed_position": 1.0, "open_position": 0.0}
     rep = replay(p["wrench"][test, 2], p["fstar"][test], ds.gripper[test], ds.episode_index[test], {e: closing[e] for e in np.unique(ds.episode_index[test])}, **ctl)
     cross = crossing_analysis(
         ds.fz[test], p["wrench"][test, 2], p["fstar"][test], ds.gripper[test], ds.episode_index[test],
@@ -245,14 +245,22 @@ def run_pipeline_demo(
     # 7. closed loop in MuJoCo
     closed_rows: list[dict[str, Any]] = []
     if closed_loop_trials > 0:
+        from zerotouch.sim import methods as sim_methods
         from zerotouch.sim.estimator import DecoderEstimator
         from zerotouch.sim.methods import make_method
         from zerotouch.sim.protocol import PAPER_CONDITIONS, ProtocolSpec, make_trial, run_trial
 
-        spec = ProtocolSpec(control_hz=float(gen.fps), preopen_margin=gen.open_margin, hold_time=1.0)
-        dec = zerotouch.ContactDecoder.load(str(paths[main_variant]))
-        est = DecoderEstimator(dec, encoder, image_size)
-        methods = {"binary": make_method("binary"), "zerotouch (decoder)": make_method("estimator", estimator=est, step=gen.close_step)}
+        proto = getattr(gen, "protocol", None)
+        spec = proto if proto is not None else ProtocolSpec(control_hz=float(gen.fps), preopen_margin=gen.open_margin, hold_time=1.0)
+        est: Any = None
+        if "learned" in sim_methods.METHOD_NAMES and paths[main_variant] == mdir / "decoder.safetensors":
+            # the benchmark's learned method: the model folder in Rust on the rendered wrist pixels
+            learned = make_method("learned", model=mdir)
+        else:
+            # wrist render -> Rust encoder (tokens) -> Rust decoder, every control tick
+            est = DecoderEstimator(zerotouch.ContactDecoder.load(str(paths[main_variant])), encoder, image_size)
+            learned = make_method("estimator", estimator=est, step=_closing_step(gen))
+        methods = {"binary": make_method("binary"), "zerotouch (decoder)": learned}
         bar = _bar(len(PAPER_CONDITIONS) * closed_loop_trials * len(methods), "closed loop (MuJoCo)", progress)
         for cond in PAPER_CONDITIONS:
             for i in range(closed_loop_trials):
@@ -262,7 +270,8 @@ def run_pipeline_demo(
                     closed_rows.append({"condition": cond, "method": name, "trial": i, "outcome": r.outcome, "success": bool(r.success), "target": r.target, "peak_compression": r.peak_compression, "stop_reason": r.stop_reason})
                     bar.update(1)
         bar.close()
-        est.close()
+        if est is not None:
+            est.close()
     t0 = lap("closed_loop", t0)
 
     # 8. figures
@@ -285,6 +294,15 @@ def run_pipeline_demo(
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=str))
     (out / "report.md").write_text(demo_report_markdown(metrics, closed_rows))
     return metrics
+
+
+def _closing_step(gen: Any) -> float:
+    """Closure increment per recorded frame of the generator's scripted closing."""
+    step = getattr(gen, "close_step", None)
+    if step is not None:
+        return float(step)
+    proto = gen.protocol
+    return float(getattr(proto.gripper, "close_step", 0.004)) * int(getattr(gen, "record_every", 1))
 
 
 def _replay_rows(rep: Any, cross: Any, ds: Any) -> list[dict[str, Any]]:

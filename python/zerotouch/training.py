@@ -475,7 +475,8 @@ def _fit(
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=sched.total, desc=desc, leave=False)
+        # in percent of the schedule (steps or wall time, whichever runs out first)
+        bar = tqdm(total=100, desc=desc, leave=False, unit="%", bar_format="{l_bar}{bar}| {n:.0f}/100 % [{elapsed}<{remaining}]{postfix}")
     best: tuple[float, int, Any] = (math.inf, -1, None)
     history: list[dict[str, float]] = []
     done = False
@@ -495,9 +496,10 @@ def _fit(
             count += 1
             for name, v in terms.items():
                 sums[name] = sums.get(name, 0.0) + v
-            if bar is not None:
-                bar.update(1)
             done = sched.progress() >= 1.0
+            if bar is not None:
+                bar.update(round(100 * sched.progress()) - bar.n)
+                bar.set_postfix(step=sched.step, refresh=False)
             if (k + 1) in evals_at or done:
                 row: dict[str, float] = {"epoch": epoch + (k + 1) / steps_per_epoch, "step": float(sched.step)}
                 row.update({f"train_{name}": v / count for name, v in sums.items()})
