@@ -1,10 +1,13 @@
-"""Model-quality checks of the bundled ZeroTouch decoder, in pytest.
+"""Model-quality checks of the bundled ZeroTouch model (encoder + decoder), in pytest.
 
 Run with ``pytest examples/test_model_quality.py`` (the zerotouch pytest plugin
 is active once zerotouch is installed; it prints a table of every metric checked).
 
 The split is a small freshly simulated validation split (MuJoCo scene, wrist images
 rendered headless; ``zerotouch.datasets.generator``), so the checks take seconds.
+``zerotouch_evaluate("full", ...)`` runs the bundled model folder in Rust: the
+wrist images through its DINOv2-architecture encoder (``zerotouch.VisualEncoder``),
+the tokens through its ``full`` decoder.
 With 6 episodes the bootstrap intervals are wide: ``assert_metric`` in its default
 ``confidence`` mode asks that the whole 95 % interval clears the threshold, so
 the check does not flip with the noise of a small split.

@@ -26,7 +26,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "closed-loop run and figures to an output folder.",
     )
     demo.add_argument("--out", default="zerotouch-demo", help="output folder (default: %(default)s)")
-    demo.add_argument("--episodes", type=int, nargs=3, default=(16, 8, 9), metavar=("TRAIN", "VAL", "TEST"),
+    demo.add_argument("--episodes", type=int, nargs=3, default=(6, 3, 6), metavar=("TRAIN", "VAL", "TEST"),
                       help="episodes to simulate per split (default: 16 8 9)")
     demo.add_argument("--closed-loop-trials", type=int, default=3, help="closed-loop trials per condition and method")
     demo.add_argument("--seed", type=int, default=7, help="seed of the simulated dataset")

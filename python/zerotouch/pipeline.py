@@ -102,7 +102,7 @@ def _checkpoint(model_dir: Path, variant: str) -> Path:
 def run_pipeline_demo(
     out_dir: str | Path,
     *,
-    episodes: tuple[int, int, int] = (16, 8, 9),
+    episodes: tuple[int, int, int] = (6, 3, 6),
     closed_loop_trials: int = 3,
     variants: Sequence[str] = DEMO_VARIANTS,
     checkpoints: dict[str, str | Path] | None = None,

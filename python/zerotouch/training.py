@@ -194,7 +194,8 @@ class TrainingData:
 
     def take(self, index: NDArray[np.integer[Any]] | slice) -> TrainingData:
         """The frames at ``index`` (e.g. ``slice(None, None, 2)`` for every other frame)."""
-        return TrainingData(*(None if getattr(self, f) is None else getattr(self, f)[index] for f in self.__dataclass_fields__))
+        fields: dict[str, Any] = {f: None if getattr(self, f) is None else getattr(self, f)[index] for f in self.__dataclass_fields__}
+        return TrainingData(**fields)
 
     def with_visual(self, visual: NDArray[Any]) -> TrainingData:
         """A copy holding ``visual`` tokens (and no images)."""
