@@ -83,6 +83,10 @@ def training_data(ds: Any, variant: str, *, encoder: Any = None) -> Any:
 
     n = len(ds)
     if ds.has_images:
+        if encoder is None:  # the documented default of this command: the patch encoder, patch 16
+            from zerotouch.encoders import PatchEncoder
+
+            encoder = PatchEncoder(patch=16)
         visual = encode_images(ds, encoder)
     elif variant == "state_only":
         visual = np.zeros((n, 1, 384), np.float16)
