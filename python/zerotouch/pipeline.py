@@ -6,15 +6,19 @@ pipeline on data that exists here:
 1. simulates a fresh small LeRobot v3.0 dataset of grasp episodes (train /
    validation / test conditions, :mod:`zerotouch.datasets.generator`) and reads it
    back with :func:`zerotouch.datasets.load_lerobot`;
-2. encodes the wrist images into (N, 384) tokens (:class:`zerotouch.encoders.PatchEncoder`);
-3. runs the bundled checkpoints with the Rust :class:`zerotouch.ContactDecoder`;
+2. encodes the wrist images into patch tokens with the bundled model's trained
+   DINOv2-architecture encoder, run in Rust by :class:`zerotouch.VisualEncoder`
+   (:class:`zerotouch.encoders.ModelEncoder`);
+3. runs the bundled decoders (the ``full`` model and the ablation variants) with the
+   Rust :class:`zerotouch.ContactDecoder`;
 4. labels F* from the simulated tactile (pad force) traces (:mod:`zerotouch.labels`);
 5. renders the paper's offline table (train / val / test) for the full model and the
    ablation table for every bundled variant (:mod:`zerotouch.report`);
 6. replays the termination controller on the recorded test episodes and runs the
    force-crossing analysis (:mod:`zerotouch.control`);
-7. runs a short closed-loop evaluation in MuJoCo: the decoder, fed by the wrist
-   camera, drives :class:`zerotouch.TerminationController` (:mod:`zerotouch.sim`);
+7. runs a short closed-loop evaluation in MuJoCo from pixels: every control tick the
+   rendered wrist image goes through the Rust encoder and decoder, whose ``F̂z`` and
+   ``F̂*`` drive :class:`zerotouch.TerminationController` (:mod:`zerotouch.sim`);
 8. writes ``report.md``, ``metrics.json`` and figures (deformation maps, force
    crossing, six-axis wrench, PCA of episode-median latents) to ``out_dir``.
 """
@@ -66,7 +70,7 @@ def predict_dataset(
 
     Args:
         decoder: a loaded ``ContactDecoder``.
-        visual: (N, T, 384) tokens.
+        visual: (N, T, D) tokens.
         gripper: (N,) gripper positions.
         gravity: (N, 3) gravity directions.
         batch: frames per call.
@@ -85,21 +89,26 @@ def predict_dataset(
     return {k: np.concatenate(v) for k, v in out.items()}
 
 
-def _bundled(variant: str) -> Path:
-    from zerotouch import default_checkpoint_path
+def _checkpoint(model_dir: Path, variant: str) -> Path:
+    """``full``: the model folder's decoder; other variants: ``ablation/<variant>.safetensors``."""
+    from zerotouch.errors import CheckpointNotFoundError
 
-    return default_checkpoint_path(variant)
+    path = model_dir / "decoder.safetensors" if variant == "full" else model_dir / "ablation" / f"{variant}.safetensors"
+    if not path.is_file():
+        raise CheckpointNotFoundError(f"checkpoint not found: {path}")
+    return path
 
 
 def run_pipeline_demo(
     out_dir: str | Path,
     *,
-    episodes: tuple[int, int, int] = (16, 8, 9),
+    episodes: tuple[int, int, int] = (6, 3, 6),
     closed_loop_trials: int = 3,
     variants: Sequence[str] = DEMO_VARIANTS,
     checkpoints: dict[str, str | Path] | None = None,
     seed: int = 7,
     image_size: int = 64,
+    model_dir: str | Path | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Run the end-to-end ZeroTouch demo and write a report.
@@ -110,10 +119,13 @@ def run_pipeline_demo(
         episodes: (train, validation, test) episodes to simulate.
         closed_loop_trials: closed-loop trials per paper condition and method
             (0 skips the closed loop).
-        variants: decoder variants to evaluate (bundled checkpoints).
-        checkpoints: variant -> checkpoint path overrides (default: bundled).
+        variants: decoder variants to evaluate (``full`` = ``decoder.safetensors``,
+            the others from ``ablation/``; variants missing there are skipped).
+        checkpoints: variant -> checkpoint path overrides (default: the model folder).
         seed: seed of the simulated dataset (different from the training data's).
-        image_size: wrist image side, pixels (the bundled models use 64).
+        image_size: wrist image side, pixels (the bundled model uses 64).
+        model_dir: model folder (``encoder/``, ``decoder.safetensors``,
+            ``ablation/``); default :func:`zerotouch.data.bundled_model_dir`.
         progress: show progress bars.
 
     Returns:
@@ -125,9 +137,9 @@ def run_pipeline_demo(
     from zerotouch.control import crossing_analysis, replay
     from zerotouch.datasets import load_lerobot
     from zerotouch.datasets.generator import GeneratorConfig, episode_specs, generate_dataset
-    from zerotouch.encoders import PatchEncoder
-    from zerotouch.report import ablation_table, evaluate_split, offline_table
-    from zerotouch.training import encode_images
+    from zerotouch.data import bundled_model_dir
+    from zerotouch.encoders import ModelEncoder
+    from zerotouch.report import ablation_table, evaluate_split, offline_goals, offline_table
 
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
@@ -151,13 +163,19 @@ def run_pipeline_demo(
     ds = load_lerobot(data_root)
     t0 = lap("simulate_and_write", t0)
 
-    # 2. tokens
-    encoder = PatchEncoder(patch=16)
-    visual = encode_images(ds, encoder)
+    # 2. tokens: the model folder's encoder in Rust
+    mdir = Path(model_dir) if model_dir is not None else bundled_model_dir()
+    encoder = ModelEncoder(mdir / "encoder")
+    visual = np.concatenate([encoder(ds.images(np.arange(s, min(len(ds), s + 512)))) for s in range(0, len(ds), 512)])
     t0 = lap("encode_images", t0)
 
     # 3. Rust inference for every variant
-    paths = {v: Path(checkpoints[v]) if checkpoints and v in checkpoints else _bundled(v) for v in variants}
+    paths: dict[str, Path] = {}
+    for v in variants:
+        if checkpoints and v in checkpoints:
+            paths[v] = Path(checkpoints[v])
+        elif v == "full" or (mdir / "ablation" / f"{v}.safetensors").is_file():
+            paths[v] = _checkpoint(mdir, v)
     preds: dict[str, dict[str, NDArray[np.float32]]] = {}
     bar = _bar(len(paths), "Rust decoder inference", progress)
     deform_scale: dict[str, NDArray[np.float32]] = {}
@@ -202,13 +220,19 @@ def run_pipeline_demo(
     offline = offline_table({name: results(main_variant, s) for name, s in splits.items()})
     ablation_rows = [(_ROW_NAMES.get(v, v), results(v, "train"), results(v, "validation")) for v in preds]
     ablation = ablation_table(ablation_rows)
+    tm = split_of == "test"
+    goals = offline_goals(
+        ds.episode_index[tm], wrench_pred=preds[main_variant]["wrench"][tm], wrench_target=ds.wrench[tm],
+        fstar_pred=preds[main_variant]["fstar"][tm], fstar_reference=ref[tm], eligible=eligible[tm],
+        groups=ds.episode_values("condition")[tm], n_resamples=1000,
+    )
     t0 = lap("tables", t0)
 
     # 6. controller replay and crossing analysis on the recorded test episodes
     test = split_of == "test"
     p = preds[main_variant]
     closing = {int(e): int(c) for e, c in zip(ds.episodes["episode_index"], ds.episodes["closing_start"])}
-    ctl: dict[str, Any] = {"step": gen.close_step, "closed_position": 1.0, "open_position": 0.0}
+    ctl: dict[str, Any] = {"step": _closing_step(gen), "closed_position": 1.0, "open_position": 0.0}
     rep = replay(p["wrench"][test, 2], p["fstar"][test], ds.gripper[test], ds.episode_index[test], {e: closing[e] for e in np.unique(ds.episode_index[test])}, **ctl)
     cross = crossing_analysis(
         ds.fz[test], p["wrench"][test, 2], p["fstar"][test], ds.gripper[test], ds.episode_index[test],
@@ -221,14 +245,22 @@ def run_pipeline_demo(
     # 7. closed loop in MuJoCo
     closed_rows: list[dict[str, Any]] = []
     if closed_loop_trials > 0:
+        from zerotouch.sim import methods as sim_methods
         from zerotouch.sim.estimator import DecoderEstimator
         from zerotouch.sim.methods import make_method
         from zerotouch.sim.protocol import PAPER_CONDITIONS, ProtocolSpec, make_trial, run_trial
 
-        spec = ProtocolSpec(control_hz=float(gen.fps), preopen_margin=gen.open_margin, hold_time=1.0)
-        dec = zerotouch.ContactDecoder.load(str(paths[main_variant]))
-        est = DecoderEstimator(dec, encoder, image_size)
-        methods = {"binary": make_method("binary"), "zerotouch (decoder)": make_method("estimator", estimator=est, step=gen.close_step)}
+        proto = getattr(gen, "protocol", None)
+        spec = proto if proto is not None else ProtocolSpec(control_hz=float(gen.fps), preopen_margin=gen.open_margin, hold_time=1.0)
+        est: Any = None
+        if "learned" in sim_methods.METHOD_NAMES and paths[main_variant] == mdir / "decoder.safetensors":
+            # the benchmark's learned method: the model folder in Rust on the rendered wrist pixels
+            learned = make_method("learned", model=mdir)
+        else:
+            # wrist render -> Rust encoder (tokens) -> Rust decoder, every control tick
+            est = DecoderEstimator(zerotouch.ContactDecoder.load(str(paths[main_variant])), encoder, image_size)
+            learned = make_method("estimator", estimator=est, step=_closing_step(gen))
+        methods = {"binary": make_method("binary"), "zerotouch (decoder)": learned}
         bar = _bar(len(PAPER_CONDITIONS) * closed_loop_trials * len(methods), "closed loop (MuJoCo)", progress)
         for cond in PAPER_CONDITIONS:
             for i in range(closed_loop_trials):
@@ -238,7 +270,8 @@ def run_pipeline_demo(
                     closed_rows.append({"condition": cond, "method": name, "trial": i, "outcome": r.outcome, "success": bool(r.success), "target": r.target, "peak_compression": r.peak_compression, "stop_reason": r.stop_reason})
                     bar.update(1)
         bar.close()
-        est.close()
+        if est is not None:
+            est.close()
     t0 = lap("closed_loop", t0)
 
     # 8. figures
@@ -253,13 +286,23 @@ def run_pipeline_demo(
         "replay": _replay_rows(rep, cross, ds),
         "crossing": {k: (float(v) if isinstance(v, (int, float, np.floating, np.integer)) else v) for k, v in cross.summary.items()},
         "closed_loop": closed_rows,
-        "tables": {"offline": offline.to_markdown(), "ablation": ablation.to_markdown()},
+        "tables": {"offline": offline.to_markdown(), "ablation": ablation.to_markdown(), "goals": goals.table.to_markdown()},
+        "offline_goals": goals.rows,
         "figures": figures,
         "seconds": timings,
     }
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=str))
     (out / "report.md").write_text(demo_report_markdown(metrics, closed_rows))
     return metrics
+
+
+def _closing_step(gen: Any) -> float:
+    """Closure increment per recorded frame of the generator's scripted closing."""
+    step = getattr(gen, "close_step", None)
+    if step is not None:
+        return float(step)
+    proto = gen.protocol
+    return float(getattr(proto.gripper, "close_step", 0.004)) * int(getattr(gen, "record_every", 1))
 
 
 def _replay_rows(rep: Any, cross: Any, ds: Any) -> list[dict[str, Any]]:
