@@ -40,9 +40,10 @@ def _act_policy():
 
 @pytest.fixture(scope="module")
 def scene():
-    from zerotouch.datasets.generator import _ensure_gl, _Recorder
+    from zerotouch._rendering import ensure_gl_backend
+    from zerotouch.datasets.generator import _Recorder
 
-    _ensure_gl()
+    ensure_gl_backend()
     from zerotouch.sim.objects import get_object
     from zerotouch.sim.scene import GraspEnv, GraspPose
 
