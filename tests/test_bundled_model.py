@@ -14,8 +14,8 @@ import pytest
 import zerotouch
 from zerotouch.data import BUNDLED_VARIANTS, bundled_model_dir, bundled_training_summary
 
-torch = pytest.importorskip("torch")
-transformers = pytest.importorskip("transformers")
+import torch  # noqa: E402
+import transformers  # noqa: E402
 
 MEAN, STD = [0.485, 0.456, 0.406], [0.229, 0.224, 0.225]
 

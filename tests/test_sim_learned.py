@@ -8,8 +8,8 @@ import pathlib
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
-transformers = pytest.importorskip("transformers")
+import torch  # noqa: E402
+import transformers  # noqa: E402
 
 import zerotouch  # noqa: E402
 from zerotouch.sim import make_method, make_trial, run_trial  # noqa: E402
