@@ -19,7 +19,7 @@ pub fn available() -> bool {
 }
 
 #[cfg(target_arch = "x86_64")]
-pub(crate) use imp::gemm_bf16;
+pub(crate) use imp::{block_32x32, gemm_bf16, TileState};
 
 #[cfg(not(target_arch = "x86_64"))]
 mod imp {
@@ -113,9 +113,103 @@ mod imp {
         }
     }
 
-    /// Four 16 x 16 fp32 tiles, as stored by `tilestored` (row stride 64 bytes).
+    /// The tile state for one run of products: configured (eight tiles of 16
+    /// rows x 64 bytes) on creation, released on drop.
+    pub(crate) struct TileState(());
+
+    impl TileState {
+        /// Configures the tiles.
+        ///
+        /// # Safety
+        /// AMX enabled for this process ([`super::available`]).
+        pub(crate) unsafe fn new() -> TileState {
+            let cfg = TileConfig::new();
+            // SAFETY: `cfg` is a valid palette-1 configuration (8 tiles of 16
+            // rows x 64 bytes, within palette 1's limits), 64-byte aligned.
+            unsafe { asm!("ldtilecfg [{}]", in(reg) &cfg, options(nostack, readonly)) };
+            TileState(())
+        }
+    }
+
+    impl Drop for TileState {
+        fn drop(&mut self) {
+            // SAFETY: releases the tile state configured in `new` (no operands).
+            unsafe { asm!("tilerelease", options(nostack, nomem)) };
+        }
+    }
+
+    /// One 32 x 32 fp32 block `c = a b` on the configured tiles: `a` is 32 rows
+    /// of bf16 (`a_stride` bytes apart) read 32 inputs (64 bytes) per step; `b0`
+    /// and `b1` are the two 16-column `B` panels, one 1 KiB tile (16 input
+    /// pairs x 16 columns, VNNI order) per step; `c` receives the 32 x 32
+    /// result, rows `c_stride` bytes apart.
+    ///
+    /// # Safety
+    /// A live [`TileState`]; for every step `s < steps`, `a` rows `0..32` are
+    /// readable at byte columns `64 s .. 64 s + 64`, and `b0`, `b1` hold
+    /// `steps` KiB; `c` rows `0..32` are writable for 128 bytes.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) unsafe fn block_32x32(
+        _tiles: &TileState,
+        a: *const u8,
+        a_stride: usize,
+        b0: *const u8,
+        b1: *const u8,
+        steps: usize,
+        c: *mut f32,
+        c_stride: usize,
+    ) {
+        // SAFETY: the caller's contract above: every load reads 16 rows of 64
+        // bytes inside `a` (rows 0..16, 16..32) or inside one KiB of `b0`,
+        // `b1`; the stores write 16 rows of 64 bytes into `c`.
+        unsafe {
+            asm!(
+                "tilezero tmm0",
+                "tilezero tmm1",
+                "tilezero tmm2",
+                "tilezero tmm3",
+                options(nostack, nomem)
+            );
+            let a1 = a.add(16 * a_stride);
+            for s in 0..steps {
+                asm!(
+                    "tileloadd tmm4, [{a0} + {sa} * 1]",
+                    "tileloadd tmm5, [{a1} + {sa} * 1]",
+                    "tileloadd tmm6, [{b0} + {sb} * 1]",
+                    "tileloadd tmm7, [{b1} + {sb} * 1]",
+                    "tdpbf16ps tmm0, tmm4, tmm6",
+                    "tdpbf16ps tmm1, tmm4, tmm7",
+                    "tdpbf16ps tmm2, tmm5, tmm6",
+                    "tdpbf16ps tmm3, tmm5, tmm7",
+                    a0 = in(reg) a.add(s * 64),
+                    a1 = in(reg) a1.add(s * 64),
+                    b0 = in(reg) b0.add(s * 1024),
+                    b1 = in(reg) b1.add(s * 1024),
+                    sa = in(reg) a_stride,
+                    sb = in(reg) 64usize,
+                    options(nostack, readonly)
+                );
+            }
+            let c1 = c.cast::<u8>().add(16 * c_stride).cast::<f32>();
+            asm!(
+                "tilestored [{c0} + {s} * 1], tmm0",
+                "tilestored [{c1} + {s} * 1], tmm1",
+                "tilestored [{c2} + {s} * 1], tmm2",
+                "tilestored [{c3} + {s} * 1], tmm3",
+                c0 = in(reg) c,
+                c1 = in(reg) c.add(16),
+                c2 = in(reg) c1,
+                c3 = in(reg) c1.add(16),
+                s = in(reg) c_stride,
+                options(nostack)
+            );
+        }
+    }
+
+    /// One 32 x 32 fp32 block, row-major (as [`block_32x32`] stores it).
     #[repr(C, align(64))]
-    struct CBlock([f32; 4 * 256]);
+    struct CBlock([f32; 32 * 32]);
 
     /// bf16 product with AMX. `a`: `round_up(m, 32)` rows of `kp` bf16 (zero
     /// padded); `panels`: the packed weight (`round_up(n, 32)` x `kp`).
@@ -137,65 +231,28 @@ mod imp {
         let mp = m.div_ceil(32) * 32;
         assert!(kp.is_multiple_of(KB) && a.len() >= mp * kp);
         assert_eq!(panels.len(), n.div_ceil(NR) * NR * kp);
-        let cfg = TileConfig::new();
-        let mut c = CBlock([0.0; 4 * 256]);
-        let a_stride = kp * 2; // bytes per row of `a`
-        let b_stride = 64usize; // bytes per row of a B tile
+        let mut c = CBlock([0.0; 32 * 32]);
         let steps = kp / KB;
-        // SAFETY: `cfg` is a valid palette-1 configuration (8 tiles of 16 rows
-        // x 64 bytes, within palette 1's limits), 64-byte aligned.
-        unsafe { asm!("ldtilecfg [{}]", in(reg) &cfg, options(nostack, readonly)) };
+        // SAFETY: AMX is enabled (the caller's contract).
+        let tiles = unsafe { TileState::new() };
         for ib in (0..mp).step_by(32) {
             for jb in (0..n).step_by(NR) {
-                // SAFETY: the tiles were configured above; the loads read 16
-                // rows of 64 bytes: for `A` rows `ib..ib + 32 <= mp` at byte
-                // columns `64 s .. 64 s + 64 <= 2 kp`; for `B` the 1 KiB tile
-                // `s` of panels `jb / 16` and `jb / 16 + 1` (both exist, the
-                // columns being padded to 32). The stores write 4 x 1 KiB into
-                // `c`.
+                // SAFETY: `A` rows `ib..ib + 32 <= mp` of `2 kp` bytes, read at
+                // byte columns `64 s .. 64 s + 64 <= 2 kp`; `B` tiles `s` of
+                // panels `jb / 16` and `jb / 16 + 1` (both exist, the columns
+                // being padded to 32); the result goes to `c` (32 rows of 128
+                // bytes).
                 unsafe {
-                    asm!(
-                        "tilezero tmm0",
-                        "tilezero tmm1",
-                        "tilezero tmm2",
-                        "tilezero tmm3",
-                        options(nostack, nomem)
-                    );
-                    let a0 = a.as_ptr().add(ib * kp);
-                    let a1 = a0.add(16 * kp);
                     let b0 = panels.as_ptr().add((jb / 16) * kp * 16);
-                    let b1 = b0.add(kp * 16);
-                    for s in 0..steps {
-                        asm!(
-                            "tileloadd tmm4, [{a0} + {sa} * 1]",
-                            "tileloadd tmm5, [{a1} + {sa} * 1]",
-                            "tileloadd tmm6, [{b0} + {sb} * 1]",
-                            "tileloadd tmm7, [{b1} + {sb} * 1]",
-                            "tdpbf16ps tmm0, tmm4, tmm6",
-                            "tdpbf16ps tmm1, tmm4, tmm7",
-                            "tdpbf16ps tmm2, tmm5, tmm6",
-                            "tdpbf16ps tmm3, tmm5, tmm7",
-                            a0 = in(reg) a0.add(s * 32),
-                            a1 = in(reg) a1.add(s * 32),
-                            b0 = in(reg) b0.add(s * 512),
-                            b1 = in(reg) b1.add(s * 512),
-                            sa = in(reg) a_stride,
-                            sb = in(reg) b_stride,
-                            options(nostack, readonly)
-                        );
-                    }
-                    let cp = c.0.as_mut_ptr();
-                    asm!(
-                        "tilestored [{c0} + {s} * 1], tmm0",
-                        "tilestored [{c1} + {s} * 1], tmm1",
-                        "tilestored [{c2} + {s} * 1], tmm2",
-                        "tilestored [{c3} + {s} * 1], tmm3",
-                        c0 = in(reg) cp,
-                        c1 = in(reg) cp.add(256),
-                        c2 = in(reg) cp.add(512),
-                        c3 = in(reg) cp.add(768),
-                        s = in(reg) 64usize,
-                        options(nostack)
+                    block_32x32(
+                        &tiles,
+                        a.as_ptr().add(ib * kp).cast(),
+                        kp * 2,
+                        b0.cast(),
+                        b0.add(kp * 16).cast(),
+                        steps,
+                        c.0.as_mut_ptr(),
+                        128,
                     );
                 }
                 let cols = (n - jb).min(NR);
@@ -204,15 +261,13 @@ mod imp {
                     if row >= m {
                         break;
                     }
-                    let t = (r / 16) * 2;
-                    let rr = r % 16;
                     // SAFETY: `c` holds 4 x 256 values; `row < m` and
                     // `jb + cols <= n`, so the output row segment is inside
                     // `out` (checked by `gemm`), and `bias` has `n` values.
                     unsafe {
                         let acc = [
-                            _mm512_loadu_ps(c.0.as_ptr().add(t * 256 + rr * 16)),
-                            _mm512_loadu_ps(c.0.as_ptr().add((t + 1) * 256 + rr * 16)),
+                            _mm512_loadu_ps(c.0.as_ptr().add(r * 32)),
+                            _mm512_loadu_ps(c.0.as_ptr().add(r * 32 + 16)),
                         ];
                         let bias = g.bias.map_or(std::ptr::null(), |b| b.as_ptr().add(jb));
                         store_row(
@@ -227,7 +282,6 @@ mod imp {
                 }
             }
         }
-        // SAFETY: releases the tile state configured above (no operands).
-        unsafe { asm!("tilerelease", options(nostack, nomem)) };
+        drop(tiles);
     }
 }

@@ -12,10 +12,10 @@
 //! columns. Padded query rows are zero and dropped; padded keys are zero in
 //! `kt` and `vt` and excluded from the softmax.
 
-use std::arch::asm;
 use std::arch::x86_64::*;
 use std::cell::RefCell;
 
+use crate::kernels::amx::{block_32x32, TileState};
 use crate::kernels::KernelPath;
 
 /// Whether [`head`] can run: AMX granted to this process, and a head width that
@@ -43,16 +43,6 @@ fn grow<T: Copy + Default>(v: &mut Vec<T>, len: usize) -> &mut [T] {
         v.resize(len, T::default());
     }
     &mut v[..len]
-}
-
-/// The tile configuration (palette 1): eight tiles of 16 rows x 64 bytes.
-#[repr(C, align(64))]
-struct TileConfig {
-    palette: u8,
-    start_row: u8,
-    reserved: [u8; 14],
-    colsb: [u16; 16],
-    rows: [u8; 16],
 }
 
 /// One head: `q` rows `0..rows` and `k`, `v` rows `0..keys` (row stride
@@ -310,21 +300,6 @@ unsafe fn pack_vt(v: &[f32], stride: usize, keys: usize, keys_p: usize, dh: usiz
     }
 }
 
-fn config() -> TileConfig {
-    let mut c = TileConfig {
-        palette: 1,
-        start_row: 0,
-        reserved: [0; 14],
-        colsb: [0; 16],
-        rows: [0; 16],
-    };
-    for t in 0..8 {
-        c.colsb[t] = 64;
-        c.rows[t] = 16;
-    }
-    c
-}
-
 /// The logits of queries `b0..b0 + 32` against all `keys_p` keys into `s`
 /// (32 x keys_p, fp32, unscaled).
 ///
@@ -333,61 +308,29 @@ fn config() -> TileConfig {
 /// layout for `keys_p` keys; `s.len() == 32 * keys_p`; `dh % 32 == 0`.
 unsafe fn logits(qb: &[u16], kt: &[u32], b0: usize, keys_p: usize, dh: usize, s: &mut [f32]) {
     assert!(qb.len() >= (b0 + 32) * dh && kt.len() >= keys_p * dh / 2 && s.len() >= 32 * keys_p);
-    let cfg = config();
     let pairs = dh / 2;
-    // SAFETY: a valid palette-1 configuration, 64-byte aligned. Every tile load
-    // reads 16 rows of 64 bytes: `A` rows `b0..b0 + 32` at byte columns
-    // `64 st .. 64 st + 64 <= 2 dh`; `B` the 1 KiB tile `st` of key panels
-    // `jp, jp + 1 < keys_p / 16`. The stores write 16 rows of 64 bytes at
-    // score columns `32 jb .. 32 jb + 32 <= keys_p` of rows 0..32.
+    // SAFETY: AMX is enabled (the caller's contract). Per 32 keys: `A` rows
+    // `b0..b0 + 32` of `qb` (`2 dh` bytes each) at byte columns `64 st .. 64 st
+    // + 64 <= 2 dh`; `B` the `dh / 32` tiles of key panels `2 jb, 2 jb + 1 <
+    // keys_p / 16`; the result at score columns `32 jb .. 32 jb + 32 <= keys_p`
+    // of rows 0..32 of `s`.
     unsafe {
-        asm!("ldtilecfg [{}]", in(reg) &cfg, options(nostack, readonly));
-        let a0 = qb.as_ptr().add(b0 * dh);
-        let a1 = a0.add(16 * dh);
+        let tiles = TileState::new();
+        let a = qb.as_ptr().add(b0 * dh).cast();
         for jb in 0..keys_p / 32 {
-            asm!(
-                "tilezero tmm0",
-                "tilezero tmm1",
-                "tilezero tmm2",
-                "tilezero tmm3",
-                options(nostack, nomem)
-            );
             let k0 = kt.as_ptr().add(2 * jb * pairs * 16);
-            let k1 = k0.add(pairs * 16);
-            for st in 0..dh / 32 {
-                asm!(
-                    "tileloadd tmm4, [{a0} + {sa} * 1]",
-                    "tileloadd tmm5, [{a1} + {sa} * 1]",
-                    "tileloadd tmm6, [{b0} + {sb} * 1]",
-                    "tileloadd tmm7, [{b1} + {sb} * 1]",
-                    "tdpbf16ps tmm0, tmm4, tmm6",
-                    "tdpbf16ps tmm1, tmm4, tmm7",
-                    "tdpbf16ps tmm2, tmm5, tmm6",
-                    "tdpbf16ps tmm3, tmm5, tmm7",
-                    a0 = in(reg) a0.add(st * 32),
-                    a1 = in(reg) a1.add(st * 32),
-                    b0 = in(reg) k0.add(st * 256),
-                    b1 = in(reg) k1.add(st * 256),
-                    sa = in(reg) dh * 2,
-                    sb = in(reg) 64usize,
-                    options(nostack, readonly)
-                );
-            }
             let c = s.as_mut_ptr().add(jb * 32);
-            asm!(
-                "tilestored [{c0} + {ss} * 1], tmm0",
-                "tilestored [{c1} + {ss} * 1], tmm1",
-                "tilestored [{c2} + {ss} * 1], tmm2",
-                "tilestored [{c3} + {ss} * 1], tmm3",
-                c0 = in(reg) c,
-                c1 = in(reg) c.add(16),
-                c2 = in(reg) c.add(16 * keys_p),
-                c3 = in(reg) c.add(16 * keys_p + 16),
-                ss = in(reg) keys_p * 4,
-                options(nostack)
+            block_32x32(
+                &tiles,
+                a,
+                dh * 2,
+                k0.cast(),
+                k0.add(pairs * 16).cast(),
+                dh / 32,
+                c,
+                keys_p * 4,
             );
         }
-        asm!("tilerelease", options(nostack, nomem));
     }
 }
 
@@ -399,60 +342,28 @@ unsafe fn logits(qb: &[u16], kt: &[u32], b0: usize, keys_p: usize, dh: usize, s:
 /// `o.len() >= 32 * dh`, `dh % 32 == 0`, `keys_p % 32 == 0`.
 unsafe fn weighted(p: &[u16], vt: &[u32], keys_p: usize, dh: usize, o: &mut [f32]) {
     assert!(p.len() >= 32 * keys_p && vt.len() >= keys_p * dh / 2 && o.len() >= 32 * dh);
-    let cfg = config();
     let half = keys_p / 2;
-    // SAFETY: as in `logits`: `A` tiles are rows 0..32 of `p` at byte columns
-    // `64 st .. 64 st + 64 <= 2 keys_p`; `B` tiles the 1 KiB tile `st` of value
-    // panels `cp, cp + 1 < dh / 16`; the stores write rows 0..32 of `o` at
-    // columns `32 cb .. 32 cb + 32 <= dh`.
+    // SAFETY: AMX is enabled (the caller's contract). Per 32 columns: `A` rows
+    // 0..32 of `p` (`2 keys_p` bytes each) at byte columns `64 st .. 64 st + 64
+    // <= 2 keys_p`; `B` the `keys_p / 32` tiles of value panels `2 cb, 2 cb + 1
+    // < dh / 16`; the result at columns `32 cb .. 32 cb + 32 <= dh` of rows
+    // 0..32 of `o`.
     unsafe {
-        asm!("ldtilecfg [{}]", in(reg) &cfg, options(nostack, readonly));
-        let a0 = p.as_ptr();
-        let a1 = a0.add(16 * keys_p);
+        let tiles = TileState::new();
         for cb in 0..dh / 32 {
-            asm!(
-                "tilezero tmm0",
-                "tilezero tmm1",
-                "tilezero tmm2",
-                "tilezero tmm3",
-                options(nostack, nomem)
-            );
             let v0 = vt.as_ptr().add(2 * cb * half * 16);
-            let v1 = v0.add(half * 16);
-            for st in 0..keys_p / 32 {
-                asm!(
-                    "tileloadd tmm4, [{a0} + {sa} * 1]",
-                    "tileloadd tmm5, [{a1} + {sa} * 1]",
-                    "tileloadd tmm6, [{b0} + {sb} * 1]",
-                    "tileloadd tmm7, [{b1} + {sb} * 1]",
-                    "tdpbf16ps tmm0, tmm4, tmm6",
-                    "tdpbf16ps tmm1, tmm4, tmm7",
-                    "tdpbf16ps tmm2, tmm5, tmm6",
-                    "tdpbf16ps tmm3, tmm5, tmm7",
-                    a0 = in(reg) a0.add(st * 32),
-                    a1 = in(reg) a1.add(st * 32),
-                    b0 = in(reg) v0.add(st * 256),
-                    b1 = in(reg) v1.add(st * 256),
-                    sa = in(reg) keys_p * 2,
-                    sb = in(reg) 64usize,
-                    options(nostack, readonly)
-                );
-            }
             let c = o.as_mut_ptr().add(cb * 32);
-            asm!(
-                "tilestored [{c0} + {ss} * 1], tmm0",
-                "tilestored [{c1} + {ss} * 1], tmm1",
-                "tilestored [{c2} + {ss} * 1], tmm2",
-                "tilestored [{c3} + {ss} * 1], tmm3",
-                c0 = in(reg) c,
-                c1 = in(reg) c.add(16),
-                c2 = in(reg) c.add(16 * dh),
-                c3 = in(reg) c.add(16 * dh + 16),
-                ss = in(reg) dh * 4,
-                options(nostack)
+            block_32x32(
+                &tiles,
+                p.as_ptr().cast(),
+                keys_p * 2,
+                v0.cast(),
+                v0.add(half * 16).cast(),
+                keys_p / 32,
+                c,
+                dh * 4,
             );
         }
-        asm!("tilerelease", options(nostack, nomem));
     }
 }
 
