@@ -321,41 +321,15 @@ mod simd {
     /// AVX-512F available.
     #[target_feature(enable = "avx512f")]
     pub unsafe fn softmax_row(row: &mut [f32]) {
+        // SAFETY: AVX-512F available (this function's contract).
+        let inv = _mm512_set1_ps(unsafe { exp_row(row) });
         let n = row.len();
         let p = row.as_mut_ptr();
         let tail = n % 16;
         let tmask: __mmask16 = ((1u32 << tail) - 1) as __mmask16;
         let full = n - tail;
-        // SAFETY (all blocks below): full vectors at `i + 16 <= full <= n`;
+        // SAFETY (both blocks below): full vectors at `i + 16 <= full <= n`;
         // the tail is masked (masked lanes are not accessed).
-        let mut mx = _mm512_set1_ps(f32::NEG_INFINITY);
-        for i in (0..full).step_by(16) {
-            mx = _mm512_max_ps(mx, unsafe { _mm512_loadu_ps(p.add(i)) });
-        }
-        if tail > 0 {
-            let t = unsafe {
-                _mm512_mask_loadu_ps(_mm512_set1_ps(f32::NEG_INFINITY), tmask, p.add(full))
-            };
-            mx = _mm512_max_ps(mx, t);
-        }
-        let m = _mm512_set1_ps(_mm512_reduce_max_ps(mx));
-        let mut sum = _mm512_setzero_ps();
-        for i in (0..full).step_by(16) {
-            unsafe {
-                let e = exp_neg(_mm512_sub_ps(_mm512_loadu_ps(p.add(i)), m));
-                sum = _mm512_add_ps(sum, e);
-                _mm512_storeu_ps(p.add(i), e);
-            }
-        }
-        if tail > 0 {
-            unsafe {
-                let e = exp_neg(_mm512_sub_ps(_mm512_maskz_loadu_ps(tmask, p.add(full)), m));
-                let e = _mm512_maskz_mov_ps(tmask, e);
-                sum = _mm512_add_ps(sum, e);
-                _mm512_mask_storeu_ps(p.add(full), tmask, e);
-            }
-        }
-        let inv = _mm512_set1_ps(1.0 / _mm512_reduce_add_ps(sum));
         for i in (0..full).step_by(16) {
             unsafe { _mm512_storeu_ps(p.add(i), _mm512_mul_ps(_mm512_loadu_ps(p.add(i)), inv)) };
         }
