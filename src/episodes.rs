@@ -8,34 +8,85 @@
 //! [`median`] is the one per-episode median of the crate (the F* label, the
 //! metrics' F* prediction and the controller's latched window all use it).
 
+use std::ops::Range;
+use std::sync::OnceLock;
+
 use crate::error::{Error, Result};
 
 /// Frame positions grouped by episode, episodes in ascending id order.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone)]
 pub struct Episodes {
     ids: Vec<i64>,
     offsets: Vec<usize>,
-    frames: Vec<usize>,
+    /// The frame positions, grouped; `None` for a sorted index, whose episode
+    /// `e` is the run `offsets[e]..offsets[e + 1]` (no per-frame storage).
+    order: Option<Vec<usize>>,
+    /// `0..n`, built on the first [`Episodes::frames`] call of a sorted index.
+    identity: OnceLock<Vec<usize>>,
+}
+
+impl PartialEq for Episodes {
+    fn eq(&self, other: &Self) -> bool {
+        self.ids == other.ids && self.offsets == other.offsets && self.order == other.order
+    }
+}
+
+impl Eq for Episodes {}
+
+/// Ids and run offsets of a sorted index, in one pass; `None` when it is not sorted.
+fn sorted_runs(index: &[i64]) -> Option<(Vec<i64>, Vec<usize>)> {
+    let n = index.len();
+    let mut ids = Vec::new();
+    let mut offsets = vec![0];
+    let Some(&first) = index.first() else {
+        return Some((ids, offsets));
+    };
+    ids.push(first);
+    // Blocks with no change of id (nearly all) are passed over by a
+    // branch-free, vectorised test; only the others are scanned.
+    const BLOCK: usize = 64;
+    let mut lo = 1;
+    while lo < n {
+        let hi = (lo + BLOCK).min(n);
+        let (prev, cur) = (&index[lo - 1..hi - 1], &index[lo..hi]);
+        if prev.iter().zip(cur).fold(0, |acc, (a, b)| acc | (a ^ b)) != 0 {
+            for (k, (&a, &b)) in prev.iter().zip(cur).enumerate() {
+                if b != a {
+                    if b < a {
+                        return None;
+                    }
+                    ids.push(b);
+                    offsets.push(lo + k);
+                }
+            }
+        }
+        lo = hi;
+    }
+    offsets.push(n);
+    Some((ids, offsets))
 }
 
 impl Episodes {
     /// Group the frames of `episode_index` (one id per frame).
     ///
     /// Sorted input (the usual layout of a recorded dataset) is grouped in one
-    /// pass; otherwise a stable sort keeps each episode's frames in time order.
+    /// pass, without per-frame storage; otherwise a stable sort keeps each
+    /// episode's frames in time order.
     pub fn new(episode_index: &[i64]) -> Self {
+        if let Some((ids, offsets)) = sorted_runs(episode_index) {
+            return Episodes {
+                ids,
+                offsets,
+                order: None,
+                identity: OnceLock::new(),
+            };
+        }
         let n = episode_index.len();
-        let sorted = episode_index.windows(2).all(|w| w[0] <= w[1]);
-        let frames: Vec<usize> = if sorted {
-            (0..n).collect()
-        } else {
-            let mut order: Vec<usize> = (0..n).collect();
-            order.sort_by_key(|&i| episode_index[i]);
-            order
-        };
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by_key(|&i| episode_index[i]);
         let mut ids = Vec::new();
         let mut offsets = vec![0];
-        for (pos, &frame) in frames.iter().enumerate() {
+        for (pos, &frame) in order.iter().enumerate() {
             let id = episode_index[frame];
             if ids.last() != Some(&id) {
                 if pos > 0 {
@@ -45,13 +96,11 @@ impl Episodes {
             }
         }
         offsets.push(n);
-        if n == 0 {
-            offsets = vec![0];
-        }
         Episodes {
             ids,
             offsets,
-            frames,
+            order: Some(order),
+            identity: OnceLock::new(),
         }
     }
 
@@ -92,13 +141,27 @@ impl Episodes {
 
     /// Positions (into the per-frame arrays) of episode `e`'s frames, in time order.
     pub fn frames(&self, e: usize) -> &[usize] {
-        &self.frames[self.offsets[e]..self.offsets[e + 1]]
+        let all = match &self.order {
+            Some(order) => order,
+            None => self
+                .identity
+                .get_or_init(|| (0..self.offsets[self.offsets.len() - 1]).collect()),
+        };
+        &all[self.offsets[e]..self.offsets[e + 1]]
+    }
+
+    /// Episode `e`'s frames as a range of positions, when every episode's
+    /// frames are one contiguous, ascending run (see [`Episodes::is_contiguous`]).
+    pub fn run(&self, e: usize) -> Option<Range<usize>> {
+        self.order
+            .is_none()
+            .then(|| self.offsets[e]..self.offsets[e + 1])
     }
 
     /// True when every episode's frames are one contiguous, ascending run
-    /// (`frames(e)` is `start..start+len`).
+    /// (`frames(e)` is `start..start+len`): the ids are sorted.
     pub fn is_contiguous(&self) -> bool {
-        self.frames.iter().enumerate().all(|(i, &f)| i == f)
+        self.order.is_none()
     }
 
     /// Gather `values` at episode `e`'s frames into `out` (cleared first).

@@ -13,10 +13,45 @@
 //! fixed-point superaccumulator); either way one exact value reaches the
 //! episode's [`ExactSum`].
 
+/// Partials kept without allocating (sums of non-negative error terms have one
+/// or two; more spill to the heap).
+const INLINE: usize = 3;
+
 /// A correctly rounded running sum of finite `f64` terms.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default)]
 pub struct ExactSum {
-    partials: Vec<f64>,
+    /// The partials while there are at most [`INLINE`] of them (`heap` empty).
+    inline: [f64; INLINE],
+    /// Number of partials in `inline`.
+    len: usize,
+    /// All the partials once they outgrew `inline` (then never empty).
+    heap: Vec<f64>,
+}
+
+impl PartialEq for ExactSum {
+    fn eq(&self, other: &Self) -> bool {
+        self.partials() == other.partials()
+    }
+}
+
+/// Shewchuk's grow-expansion of `partials` by `x`: the first `i` slots get the
+/// new non-zero low partials; returns `i` and the new top partial.
+#[inline]
+fn grow(partials: &mut [f64], mut x: f64) -> (usize, f64) {
+    // Branch-free form: the data-dependent branches (which operand is larger,
+    // whether the error is zero) become selects, and a zero error overwrites
+    // its slot instead of being skipped.
+    let mut i = 0;
+    for j in 0..partials.len() {
+        let y = partials[j];
+        let (big, small) = if x.abs() < y.abs() { (y, x) } else { (x, y) };
+        let hi = big + small;
+        let lo = small - (hi - big);
+        partials[i] = lo;
+        i += usize::from(lo != 0.0);
+        x = hi;
+    }
+    (i, x)
 }
 
 impl ExactSum {
@@ -26,34 +61,39 @@ impl ExactSum {
     }
 
     /// Add one finite term.
-    pub fn add(&mut self, mut x: f64) {
-        // Branch-free form of Shewchuk's grow-expansion: the data-dependent
-        // branches (which operand is larger, whether the error is zero) become
-        // selects, and a zero error overwrites its slot instead of being skipped.
-        let mut i = 0;
-        for j in 0..self.partials.len() {
-            let y = self.partials[j];
-            let (big, small) = if x.abs() < y.abs() { (y, x) } else { (x, y) };
-            let hi = big + small;
-            let lo = small - (hi - big);
-            self.partials[i] = lo;
-            i += usize::from(lo != 0.0);
-            x = hi;
+    pub fn add(&mut self, x: f64) {
+        if self.heap.is_empty() {
+            let (i, top) = grow(&mut self.inline[..self.len], x);
+            if i < INLINE {
+                self.inline[i] = top;
+                self.len = i + 1;
+            } else {
+                self.heap.reserve(2 * INLINE + 2);
+                self.heap.extend_from_slice(&self.inline);
+                self.heap.push(top);
+                self.len = 0;
+            }
+        } else {
+            let (i, top) = grow(&mut self.heap, x);
+            self.heap.truncate(i);
+            self.heap.push(top);
         }
-        self.partials.truncate(i);
-        self.partials.push(x);
     }
 
     /// Add every term of `other` (the exact sum of both).
     pub fn merge(&mut self, other: &ExactSum) {
-        for &p in &other.partials {
+        for &p in other.partials() {
             self.add(p);
         }
     }
 
     /// The partials (non-overlapping, increasing magnitude); for serialisation.
     pub fn partials(&self) -> &[f64] {
-        &self.partials
+        if self.heap.is_empty() {
+            &self.inline[..self.len]
+        } else {
+            &self.heap
+        }
     }
 
     /// Rebuild a sum from serialised partials (any finite values: they are re-added).
@@ -67,7 +107,7 @@ impl ExactSum {
 
     /// The correctly rounded (round-half-even) value of the sum.
     pub fn value(&self) -> f64 {
-        let p = &self.partials;
+        let p = self.partials();
         let mut n = p.len();
         if n == 0 {
             return 0.0;

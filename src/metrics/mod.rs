@@ -416,6 +416,11 @@ impl Accumulator {
     /// On error the state is unchanged.
     pub fn update(&mut self, chunk: &Chunk<'_>) -> Result<()> {
         let partials = episode_partials(chunk, &self.config)?;
+        if self.episodes.is_empty() {
+            // Distinct ascending ids: built in bulk.
+            self.episodes = partials.into_iter().collect();
+            return Ok(());
+        }
         let name = chunk.names.fstar_reference;
         for (id, p) in &partials {
             if let Some(old) = self.episodes.get(id) {
@@ -783,6 +788,14 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
     if let Some(m) = chunk.mask {
         check_len("mask", m.len(), n)?;
     }
+    // Sorted ids and no mask: each episode's wrench is one block of frames,
+    // summed in lanes (exact when the bound says so, else term by term).
+    let contiguous = chunk.mask.is_none() && episodes.is_contiguous();
+    // With the wrench the only input, its finiteness is read off the block
+    // sums in the same pass (a non-finite value makes its block's sum
+    // non-finite; finite f32 errors cannot overflow f64); an error is then
+    // worded by the full checks below, so it is the same as theirs.
+    let fused_finite = contiguous && chunk.deformation.is_none() && chunk.fstar.is_none();
     let wrench = match &chunk.wrench {
         None => None,
         Some((p, t)) => {
@@ -798,8 +811,10 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
                 }
             }
             let (p, t) = (p.as_standard_layout(), t.as_standard_layout());
-            check_finite(names.wrench_pred, p.as_slice().unwrap_or(&[]))?;
-            check_finite(names.wrench_target, t.as_slice().unwrap_or(&[]))?;
+            if !fused_finite {
+                check_finite(names.wrench_pred, p.as_slice().unwrap_or(&[]))?;
+                check_finite(names.wrench_target, t.as_slice().unwrap_or(&[]))?;
+            }
             Some((p, t))
         }
     };
@@ -854,29 +869,44 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
         .as_ref()
         .map(|(p, t)| (p.as_slice().unwrap_or(&[]), t.as_slice().unwrap_or(&[])));
     let threshold = -config.contact_threshold;
-    let contiguous = wrench_slices.is_some() && chunk.mask.is_none() && episodes.is_contiguous();
     let wrench_kernel = wrench_kernel();
+    // The error of a non-finite wrench, worded by the full checks.
+    let wrench_non_finite = || -> Error {
+        let (p, t) = wrench_slices.unwrap_or_default();
+        check_finite(names.wrench_pred, p)
+            .and_then(|()| check_finite(names.wrench_target, t))
+            .err()
+            .unwrap_or_else(|| Error::invalid(names.wrench_pred, "finite values", "NaN or inf"))
+    };
     let build = |e: usize| -> Result<(i64, EpisodeState)> {
         let id = episodes.ids()[e];
+        let mut s = EpisodeState::default();
+        let block = match (wrench_slices, contiguous.then(|| episodes.run(e)).flatten()) {
+            (Some((p, t)), Some(run)) => {
+                let (a, b) = (run.start * 6, run.end * 6);
+                match wrench_block_sums(wrench_kernel, &p[a..b], &t[a..b]) {
+                    BlockSums::Exact(block) => Some((block, run.len())),
+                    BlockSums::Inexact => None,
+                    BlockSums::NonFinite => return Err(wrench_non_finite()),
+                }
+            }
+            _ => None,
+        };
+        if let Some((block, frames)) = block {
+            s.wrench_seen = true;
+            for (total, v) in s.wrench.iter_mut().zip(block) {
+                total.add(v);
+            }
+            s.wrench_frames += frames as u64;
+            if chunk.deformation.is_none() && chunk.fstar.is_none() {
+                return Ok((id, s));
+            }
+        }
         let frames = episodes.frames(e);
         let keep = |i: usize| chunk.mask.is_none_or(|m| m[i]);
-        let mut s = EpisodeState::default();
-        if let Some((p, t)) = wrench_slices {
+        if let Some((p, t)) = wrench_slices.filter(|_| block.is_none()) {
             s.wrench_seen = true;
-            // Sorted ids and no mask: the episode is one block of frames, summed
-            // in lanes, exact when the bound says so (else term by term below).
-            let block = contiguous
-                .then(|| {
-                    let (a, b) = (frames[0] * 6, (frames[frames.len() - 1] + 1) * 6);
-                    wrench_block_sums(wrench_kernel, &p[a..b], &t[a..b])
-                })
-                .flatten();
-            if let Some(block) = block {
-                for (total, v) in s.wrench.iter_mut().zip(block) {
-                    total.add(v);
-                }
-                s.wrench_frames += frames.len() as u64;
-            } else {
+            {
                 let term =
                     |i: usize, c: usize| (f64::from(p[i * 6 + c]) - f64::from(t[i * 6 + c])).abs();
                 let mut sums = [CheckedSum::new(); 6];
@@ -956,11 +986,14 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
         }
         Ok((id, s))
     };
-    (0..episodes.len())
+    // Collected in episode order (an indexed collect writes in place), so the
+    // error reported is the first episode's, whatever the scheduling.
+    let built: Vec<Result<(i64, EpisodeState)>> = (0..episodes.len())
         .into_par_iter()
         .with_min_len(16)
         .map(build)
-        .collect()
+        .collect();
+    built.into_iter().collect()
 }
 
 /// Per-component sums of `|p - t|` (in f64) over a block of whole wrench frames
@@ -1030,8 +1063,10 @@ fn wrench_kernel() -> WrenchKernel {
 }
 
 /// The exact per-component sums of `|f64(p) - f64(t)|` over a block of wrench
-/// frames, or `None` when this fast path cannot prove them exact (the caller
-/// then sums the terms exactly one by one).
+/// frames; [`BlockSums::Inexact`] when this fast path cannot prove them exact
+/// (the caller then sums the terms exactly one by one), and
+/// [`BlockSums::NonFinite`] when a value is not finite (the sum of the
+/// absolute differences of finite f32 values cannot overflow f64).
 ///
 /// Why the lane sums are exact when accepted: every value is an f32, so a
 /// multiple of `2^q` with `2^q` the unit in the last place of the block's
@@ -1041,18 +1076,35 @@ fn wrench_kernel() -> WrenchKernel {
 /// component is at most its total; when that total is below `2^(q + 53)`, every
 /// partial sum is a multiple of `2^q` below `2^(q + 53)`, representable in f64:
 /// no addition rounded, in whatever order the lanes were summed.
-fn wrench_block_sums(kernel: WrenchKernel, p: &[f32], t: &[f32]) -> Option<[f64; 6]> {
+fn wrench_block_sums(kernel: WrenchKernel, p: &[f32], t: &[f32]) -> BlockSums {
     let (acc, low) = kernel(p, t);
     let sums: [f64; 6] = std::array::from_fn(|c| (c..24).step_by(6).map(|j| acc[j]).sum());
+    if sums.iter().any(|v| !v.is_finite()) {
+        return BlockSums::NonFinite;
+    }
     if low == 0 {
         // every value is zero
-        return Some(sums);
+        return BlockSums::Exact(sums);
     }
+    // 2^(q + 53), q + 53 in -96..=157 (a normal f64, built from its bits).
     let q = ((low >> 23).max(1) as i32) - 150;
-    let limit = 2f64.powi(q + 53);
-    sums.iter()
-        .all(|v| v.is_finite() && *v < limit)
-        .then_some(sums)
+    let limit = f64::from_bits(((q + 53 + 1023) as u64) << 52);
+    if sums.iter().all(|v| *v < limit) {
+        BlockSums::Exact(sums)
+    } else {
+        BlockSums::Inexact
+    }
+}
+
+/// What [`wrench_block_sums`] could tell of a block.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum BlockSums {
+    /// The exact per-component sums.
+    Exact([f64; 6]),
+    /// Finite, but not proved exact: sum the terms one by one.
+    Inexact,
+    /// A value of the block is NaN or infinite.
+    NonFinite,
 }
 
 /// Add the exact total of `terms` to `total`: the plain sum `fast` when it is
