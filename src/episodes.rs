@@ -150,12 +150,13 @@ impl Episodes {
         &all[self.offsets[e]..self.offsets[e + 1]]
     }
 
-    /// Episode `e`'s frames as a range of positions, when every episode's
-    /// frames are one contiguous, ascending run (see [`Episodes::is_contiguous`]).
-    pub fn run(&self, e: usize) -> Option<Range<usize>> {
-        self.order
-            .is_none()
-            .then(|| self.offsets[e]..self.offsets[e + 1])
+    /// Episode `e`'s frame positions, in time order, without building the
+    /// per-frame list of a sorted index (see [`Positions`]).
+    pub fn positions(&self, e: usize) -> Positions<'_> {
+        match &self.order {
+            Some(order) => Positions::List(&order[self.offsets[e]..self.offsets[e + 1]]),
+            None => Positions::Run(self.offsets[e], self.offsets[e + 1]),
+        }
     }
 
     /// True when every episode's frames are one contiguous, ascending run
@@ -170,6 +171,73 @@ impl Episodes {
         out.extend(self.frames(e).iter().map(|&i| values[i]));
     }
 }
+
+/// One episode's frame positions in time order ([`Episodes::positions`]): the
+/// run `start..end` of a sorted index, or a list.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Positions<'a> {
+    Run(usize, usize),
+    List(&'a [usize]),
+}
+
+impl<'a> Positions<'a> {
+    /// Number of frames.
+    pub fn len(self) -> usize {
+        match self {
+            Positions::Run(a, b) => b - a,
+            Positions::List(l) => l.len(),
+        }
+    }
+
+    /// True for an episode with no frame (never one of [`Episodes`]).
+    pub fn is_empty(self) -> bool {
+        self.len() == 0
+    }
+
+    /// The first `k` frames (`k <= len`).
+    pub fn prefix(self, k: usize) -> Positions<'a> {
+        match self {
+            Positions::Run(a, _) => Positions::Run(a, a + k),
+            Positions::List(l) => Positions::List(&l[..k]),
+        }
+    }
+
+    /// The positions, in time order.
+    pub fn iter(self) -> PositionsIter<'a> {
+        match self {
+            Positions::Run(a, b) => PositionsIter::Run(a..b),
+            Positions::List(l) => PositionsIter::List(l.iter()),
+        }
+    }
+}
+
+/// Iterator over [`Positions`].
+#[derive(Debug, Clone)]
+pub enum PositionsIter<'a> {
+    Run(Range<usize>),
+    List(std::slice::Iter<'a, usize>),
+}
+
+impl Iterator for PositionsIter<'_> {
+    type Item = usize;
+
+    #[inline]
+    fn next(&mut self) -> Option<usize> {
+        match self {
+            PositionsIter::Run(r) => r.next(),
+            PositionsIter::List(l) => l.next().copied(),
+        }
+    }
+
+    fn size_hint(&self) -> (usize, Option<usize>) {
+        match self {
+            PositionsIter::Run(r) => r.size_hint(),
+            PositionsIter::List(l) => l.size_hint(),
+        }
+    }
+}
+
+impl ExactSizeIterator for PositionsIter<'_> {}
 
 /// The numpy median (reorders `values`): the middle value, or the mean of the
 /// two middle values for an even count, computed in f64; NaN for an empty

@@ -13,19 +13,32 @@
 //! fixed-point superaccumulator); either way one exact value reaches the
 //! episode's [`ExactSum`].
 
-/// Partials kept without allocating (sums of non-negative error terms have one
+/// Partials kept without allocating (a sum of non-negative error terms has one
 /// or two; more spill to the heap).
-const INLINE: usize = 3;
+const INLINE: usize = 2;
+
+/// The partials of an [`ExactSum`].
+#[derive(Debug, Clone)]
+enum Partials {
+    /// At most [`INLINE`] partials, in place: the first `len` of `values`.
+    Inline { len: u8, values: [f64; INLINE] },
+    /// More, on the heap.
+    Heap(Vec<f64>),
+}
+
+impl Default for Partials {
+    fn default() -> Self {
+        Partials::Inline {
+            len: 0,
+            values: [0.0; INLINE],
+        }
+    }
+}
 
 /// A correctly rounded running sum of finite `f64` terms.
 #[derive(Debug, Clone, Default)]
 pub struct ExactSum {
-    /// The partials while there are at most [`INLINE`] of them (`heap` empty).
-    inline: [f64; INLINE],
-    /// Number of partials in `inline`.
-    len: usize,
-    /// All the partials once they outgrew `inline` (then never empty).
-    heap: Vec<f64>,
+    partials: Partials,
 }
 
 impl PartialEq for ExactSum {
@@ -62,22 +75,27 @@ impl ExactSum {
 
     /// Add one finite term.
     pub fn add(&mut self, x: f64) {
-        if self.heap.is_empty() {
-            let (i, top) = grow(&mut self.inline[..self.len], x);
-            if i < INLINE {
-                self.inline[i] = top;
-                self.len = i + 1;
-            } else {
-                self.heap.reserve(2 * INLINE + 2);
-                self.heap.extend_from_slice(&self.inline);
-                self.heap.push(top);
-                self.len = 0;
+        let spill = match &mut self.partials {
+            Partials::Inline { len, values } => {
+                let (i, top) = grow(&mut values[..usize::from(*len)], x);
+                if i < INLINE {
+                    values[i] = top;
+                    *len = (i + 1) as u8;
+                    return;
+                }
+                let mut heap = Vec::with_capacity(2 * INLINE + 2);
+                heap.extend_from_slice(values);
+                heap.push(top);
+                heap
             }
-        } else {
-            let (i, top) = grow(&mut self.heap, x);
-            self.heap.truncate(i);
-            self.heap.push(top);
-        }
+            Partials::Heap(heap) => {
+                let (i, top) = grow(heap, x);
+                heap.truncate(i);
+                heap.push(top);
+                return;
+            }
+        };
+        self.partials = Partials::Heap(spill);
     }
 
     /// Add every term of `other` (the exact sum of both).
@@ -89,10 +107,9 @@ impl ExactSum {
 
     /// The partials (non-overlapping, increasing magnitude); for serialisation.
     pub fn partials(&self) -> &[f64] {
-        if self.heap.is_empty() {
-            &self.inline[..self.len]
-        } else {
-            &self.heap
+        match &self.partials {
+            Partials::Inline { len, values } => &values[..usize::from(*len)],
+            Partials::Heap(heap) => heap,
         }
     }
 

@@ -22,11 +22,12 @@ pub mod exact;
 mod state;
 
 use std::collections::BTreeMap;
+use std::sync::{Mutex, PoisonError};
 
 use ndarray::{ArrayView2, ArrayViewD, Axis};
 use rayon::prelude::*;
 
-use crate::episodes::Episodes;
+use crate::episodes::{Episodes, Positions};
 use crate::error::{Error, Result};
 use exact::{BinSum, CheckedSum, ExactSum};
 
@@ -880,37 +881,31 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
     };
     let build = |e: usize| -> Result<(i64, EpisodeState)> {
         let id = episodes.ids()[e];
-        let mut s = EpisodeState::default();
-        let block = match (wrench_slices, contiguous.then(|| episodes.run(e)).flatten()) {
-            (Some((p, t)), Some(run)) => {
-                let (a, b) = (run.start * 6, run.end * 6);
-                match wrench_block_sums(wrench_kernel, &p[a..b], &t[a..b]) {
-                    BlockSums::Exact(block) => Some((block, run.len())),
-                    BlockSums::Inexact => None,
-                    BlockSums::NonFinite => return Err(wrench_non_finite()),
-                }
-            }
-            _ => None,
-        };
-        if let Some((block, frames)) = block {
-            s.wrench_seen = true;
-            for (total, v) in s.wrench.iter_mut().zip(block) {
-                total.add(v);
-            }
-            s.wrench_frames += frames as u64;
-            if chunk.deformation.is_none() && chunk.fstar.is_none() {
-                return Ok((id, s));
-            }
-        }
-        let frames = episodes.frames(e);
+        let frames = episodes.positions(e);
         let keep = |i: usize| chunk.mask.is_none_or(|m| m[i]);
-        if let Some((p, t)) = wrench_slices.filter(|_| block.is_none()) {
+        let mut s = EpisodeState::default();
+        if let Some((p, t)) = wrench_slices {
             s.wrench_seen = true;
-            {
+            let block = match frames {
+                Positions::Run(a, b) if contiguous => {
+                    match wrench_block_sums(wrench_kernel, &p[a * 6..b * 6], &t[a * 6..b * 6]) {
+                        BlockSums::Exact(block) => Some(block),
+                        BlockSums::Inexact => None,
+                        BlockSums::NonFinite => return Err(wrench_non_finite()),
+                    }
+                }
+                _ => None,
+            };
+            if let Some(block) = block {
+                for (total, v) in s.wrench.iter_mut().zip(block) {
+                    total.add(v);
+                }
+                s.wrench_frames += frames.len() as u64;
+            } else {
                 let term =
                     |i: usize, c: usize| (f64::from(p[i * 6 + c]) - f64::from(t[i * 6 + c])).abs();
                 let mut sums = [CheckedSum::new(); 6];
-                for &i in frames.iter().filter(|&&i| keep(i)) {
+                for i in frames.iter().filter(|&i| keep(i)) {
                     for (c, sum) in sums.iter_mut().enumerate() {
                         sum.add(term(i, c));
                     }
@@ -920,7 +915,7 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
                     exact_total(
                         fast,
                         total,
-                        frames.iter().filter(|&&i| keep(i)).map(|&i| term(i, c)),
+                        frames.iter().filter(|&i| keep(i)).map(|i| term(i, c)),
                     );
                 }
             }
@@ -928,46 +923,47 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
         if let Some(errs) = &deformation {
             s.deformation_seen = true;
             let mut fast = CheckedSum::new();
-            for &i in frames.iter().filter(|&&i| keep(i)) {
+            for i in frames.iter().filter(|&i| keep(i)) {
                 fast.add(errs[i]);
                 s.deformation_frames += 1;
             }
-            let terms = frames.iter().filter(|&&i| keep(i)).map(|&i| errs[i]);
+            let terms = frames.iter().filter(|&i| keep(i)).map(|i| errs[i]);
             exact_total(&fast, &mut s.deformation, terms);
         }
         if let Some((p, r)) = chunk.fstar {
             let contact = |i: usize| chunk.fz.is_some_and(|fz| fz[i] <= threshold);
             let candidate = |i: usize| chunk.eligible.is_none_or(|el| el[i]) && !contact(i);
-            for &i in frames {
-                if r[i].is_finite() {
-                    check_reference(id, s.reference, Some(r[i]), names.fstar_reference)?;
-                    s.reference = Some(r[i]);
+            // One reference per episode: the first finite one, all others equal.
+            s.reference = frames.iter().map(|i| r[i]).find(|v| v.is_finite());
+            if let Some(x) = s.reference {
+                if let Some(y) = frames
+                    .iter()
+                    .map(|i| r[i])
+                    .find(|&v| v.is_finite() && v != x)
+                {
+                    check_reference(id, Some(x), Some(y), names.fstar_reference)?;
                 }
             }
             s.fstar = Some(match chunk.frame_index {
                 None => {
                     // Frames in time order: eligible until the first contact.
-                    let first = frames.iter().position(|&i| contact(i));
-                    let before = &frames[..first.unwrap_or(frames.len())];
+                    let first = frames.iter().position(contact);
+                    let before = frames.prefix(first.unwrap_or(frames.len()));
                     FstarFrames::Sequential {
                         preds: before
                             .iter()
-                            .filter(|&&i| candidate(i))
-                            .map(|&i| p[i])
+                            .filter(|&i| candidate(i))
+                            .map(|i| p[i])
                             .collect(),
                         contact_seen: first.is_some(),
                     }
                 }
                 Some(pos) => {
-                    let first_contact = frames
-                        .iter()
-                        .filter(|&&i| contact(i))
-                        .map(|&i| pos[i])
-                        .min();
+                    let first_contact = frames.iter().filter(|&i| contact(i)).map(|i| pos[i]).min();
                     let mut preds: Vec<(i64, f32)> = frames
                         .iter()
-                        .filter(|&&i| candidate(i) && first_contact.is_none_or(|c| pos[i] < c))
-                        .map(|&i| (pos[i], p[i]))
+                        .filter(|&i| candidate(i) && first_contact.is_none_or(|c| pos[i] < c))
+                        .map(|i| (pos[i], p[i]))
                         .collect();
                     preds.sort_unstable_by_key(|x| x.0);
                     if let Some(w) = preds.windows(2).find(|w| w[0].0 == w[1].0) {
@@ -986,14 +982,30 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
         }
         Ok((id, s))
     };
-    // Collected in episode order (an indexed collect writes in place), so the
-    // error reported is the first episode's, whatever the scheduling.
-    let built: Vec<Result<(i64, EpisodeState)>> = (0..episodes.len())
+    // The states are collected in episode order (an indexed collect writes
+    // them in place); the error reported is the first episode's, whatever the
+    // scheduling.
+    let first_error: Mutex<Option<(usize, Error)>> = Mutex::new(None);
+    let states: Vec<(i64, EpisodeState)> = (0..episodes.len())
         .into_par_iter()
         .with_min_len(16)
-        .map(build)
+        .map(|e| {
+            build(e).unwrap_or_else(|err| {
+                let mut slot = first_error.lock().unwrap_or_else(PoisonError::into_inner);
+                if slot.as_ref().is_none_or(|(f, _)| e < *f) {
+                    *slot = Some((e, err));
+                }
+                (episodes.ids()[e], EpisodeState::default())
+            })
+        })
         .collect();
-    built.into_iter().collect()
+    match first_error
+        .into_inner()
+        .unwrap_or_else(PoisonError::into_inner)
+    {
+        Some((_, err)) => Err(err),
+        None => Ok(states),
+    }
 }
 
 /// Per-component sums of `|p - t|` (in f64) over a block of whole wrench frames
