@@ -292,6 +292,69 @@ mod tests {
         assert_eq!(ep.frames(1), &[2, 3, 4]);
     }
 
+    /// Reference grouping: per id (ascending), its frame positions in order.
+    fn naive(index: &[i64]) -> Vec<(i64, Vec<usize>)> {
+        let mut groups = std::collections::BTreeMap::<i64, Vec<usize>>::new();
+        for (i, &id) in index.iter().enumerate() {
+            groups.entry(id).or_default().push(i);
+        }
+        groups.into_iter().collect()
+    }
+
+    fn check_against_naive(index: &[i64]) {
+        let ep = Episodes::new(index);
+        let want = naive(index);
+        assert_eq!(ep.len(), want.len());
+        let sorted = index.windows(2).all(|w| w[0] <= w[1]);
+        assert_eq!(ep.is_contiguous(), sorted);
+        for (e, (id, frames)) in want.iter().enumerate() {
+            assert_eq!(ep.ids()[e], *id);
+            assert_eq!(ep.frames(e), &frames[..]);
+            let positions: Vec<usize> = ep.positions(e).iter().collect();
+            assert_eq!(&positions, frames);
+            assert_eq!(ep.positions(e).len(), frames.len());
+            let k = frames.len() / 2;
+            assert_eq!(
+                ep.positions(e).prefix(k).iter().collect::<Vec<_>>(),
+                frames[..k]
+            );
+            assert_eq!(
+                matches!(ep.positions(e), Positions::Run(..)),
+                sorted,
+                "runs exactly for sorted ids"
+            );
+        }
+    }
+
+    #[test]
+    fn runs_across_block_edges() {
+        // Id changes at, just before and just after the 64-frame blocks of the scan.
+        for cut in [1usize, 62, 63, 64, 65, 127, 128, 129, 199] {
+            let mut index: Vec<i64> = (0..200).map(|i| i64::from(i >= cut)).collect();
+            check_against_naive(&index);
+            // A descent inside an otherwise sorted block: not sorted.
+            index[cut] = -1;
+            check_against_naive(&index);
+        }
+        check_against_naive(&[3; 64]);
+        check_against_naive(&[i64::MIN, i64::MAX]);
+        check_against_naive(&[i64::MAX, i64::MIN]);
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn grouping_matches_reference(
+            runs in proptest::collection::vec((-3i64..4, 1usize..90), 1..8),
+            sort in proptest::bool::ANY,
+        ) {
+            let mut index: Vec<i64> = runs.iter().flat_map(|&(id, n)| vec![id; n]).collect();
+            if sort {
+                index.sort();
+            }
+            check_against_naive(&index);
+        }
+    }
+
     #[test]
     fn empty_and_mismatched_are_errors() {
         assert!(Episodes::new(&[]).is_empty());

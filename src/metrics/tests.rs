@@ -427,3 +427,59 @@ fn wrench_lane_kernels_agree_bit_for_bit() {
     assert_eq!(la, lb);
     assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits));
 }
+
+#[test]
+fn wrench_non_finite_errors_same_with_and_without_the_fused_check() {
+    // Sorted ids and no mask read finiteness off the block sums; an all-true
+    // mask takes the separate checks. Both must word the same error.
+    let n = 300;
+    let ep: Vec<i64> = (0..n).map(|i| (i / 37) as i64).collect();
+    let base: Vec<f32> = (0..n * 6).map(|i| (i % 13) as f32 * 0.5 - 3.0).collect();
+    let keep = vec![true; n];
+    let cases = [
+        (false, 5, f32::NAN),
+        (true, 5, f32::NAN),
+        (false, 6 * 200 + 2, f32::INFINITY),
+        (true, n * 6 - 1, f32::NEG_INFINITY),
+    ];
+    for (in_target, at, bad) in cases {
+        let mut p = base.clone();
+        let mut t: Vec<f32> = base.iter().map(|v| v * 0.5).collect();
+        // A later bad value in the other array: the first argument's error wins.
+        if in_target {
+            t[at] = bad;
+        } else {
+            p[at] = bad;
+            t[n * 6 - 2] = f32::NAN;
+        }
+        let pa = Array2::from_shape_vec((n, 6), p).unwrap();
+        let ta = Array2::from_shape_vec((n, 6), t).unwrap();
+        let fused = wrench_mae(pa.view(), ta.view(), &ep, None).unwrap_err();
+        let checked = wrench_mae(pa.view(), ta.view(), &ep, Some(&keep)).unwrap_err();
+        assert_eq!(fused.to_string(), checked.to_string());
+        let name = if in_target { "target" } else { "pred" };
+        assert!(fused.to_string().contains(name), "{fused}");
+    }
+}
+
+#[test]
+fn wrench_sorted_and_masked_paths_agree_bit_for_bit() {
+    // Large and tiny magnitudes in one episode make the lane bound fail, so
+    // that block is summed term by term; the others take the lane sums.
+    let n = 120;
+    let ep: Vec<i64> = (0..n).map(|i| (i / 40) as i64).collect();
+    let mut p: Vec<f32> = (0..n * 6)
+        .map(|i| ((i * 7 % 23) as f32 - 11.0) * 0.1)
+        .collect();
+    p[3] = 3e30;
+    p[9] = 1e-30;
+    let t: Vec<f32> = (0..n * 6)
+        .map(|i| ((i * 5 % 19) as f32 - 9.0) * 0.2)
+        .collect();
+    let pa = Array2::from_shape_vec((n, 6), p).unwrap();
+    let ta = Array2::from_shape_vec((n, 6), t).unwrap();
+    let a = wrench_mae(pa.view(), ta.view(), &ep, None).unwrap();
+    let b = wrench_mae(pa.view(), ta.view(), &ep, Some(&vec![true; n])).unwrap();
+    assert_eq!(a, b);
+    assert_eq!(a.episodes, vec![0, 1, 2]);
+}
