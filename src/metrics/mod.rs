@@ -173,10 +173,12 @@ impl FstarFrames {
         }
     }
 
-    fn predictions(&self) -> Vec<f32> {
+    /// The eligible predictions, into `out` (cleared first).
+    fn predictions_into(&self, out: &mut Vec<f32>) {
+        out.clear();
         match self {
-            FstarFrames::Sequential { preds, .. } => preds.clone(),
-            FstarFrames::Positioned { preds, .. } => preds.iter().map(|p| p.1).collect(),
+            FstarFrames::Sequential { preds, .. } => out.extend_from_slice(preds),
+            FstarFrames::Positioned { preds, .. } => out.extend(preds.iter().map(|p| p.1)),
         }
     }
 
@@ -476,6 +478,7 @@ impl Accumulator {
             deformation: None,
             fstar: None,
         };
+        let mut scratch = Vec::new();
         for (&id, s) in &self.episodes {
             if s.wrench_seen {
                 let t = report.wrench.get_or_insert_with(WrenchTable::default);
@@ -504,8 +507,8 @@ impl Accumulator {
             if let Some(f) = &s.fstar {
                 let t = report.fstar.get_or_insert_with(FstarTable::default);
                 t.episodes.push(id);
-                t.prediction
-                    .push(crate::episodes::median(&mut f.predictions()));
+                f.predictions_into(&mut scratch);
+                t.prediction.push(crate::episodes::median(&mut scratch));
                 t.reference.push(s.reference.map_or(f64::NAN, f64::from));
                 t.eligible_frames.push(f.len() as u64);
             }
