@@ -777,6 +777,10 @@ fn check_view_shape(name: &str, shape: &[usize], n: usize, expected: &str) -> Re
     Ok(())
 }
 
+/// Below this many input values read, the per-episode states of a chunk are
+/// built on the calling thread (see [`episode_partials`]).
+const PARALLEL_MIN_VALUES: usize = 1 << 23;
+
 /// Validate a chunk against `config`, then build one partial state per episode.
 fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, EpisodeState)>> {
     let names = chunk.names;
@@ -985,6 +989,16 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
         }
         Ok((id, s))
     };
+    // Values read per frame by `build`: a chunk whose episodes are cheap to
+    // build (e.g. a wrench of a few hundred thousand frames: memory-bound
+    // and about a millisecond) stays on the calling thread, where it cannot
+    // wait on a pool thread that another process has preempted.
+    let per_frame = 12 * usize::from(wrench_slices.is_some())
+        + 2 * usize::from(deformation.is_some())
+        + 4 * usize::from(chunk.fstar.is_some());
+    if n.saturating_mul(per_frame) < PARALLEL_MIN_VALUES {
+        return (0..episodes.len()).map(build).collect();
+    }
     // The states are collected in episode order (an indexed collect writes
     // them in place); the error reported is the first episode's, whatever the
     // scheduling.
