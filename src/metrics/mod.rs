@@ -941,27 +941,32 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
             let contact = |i: usize| chunk.fz.is_some_and(|fz| fz[i] <= threshold);
             let candidate = |i: usize| chunk.eligible.is_none_or(|el| el[i]) && !contact(i);
             // One reference per episode: the first finite one, all others equal.
-            s.reference = frames.iter().map(|i| r[i]).find(|v| v.is_finite());
-            if let Some(x) = s.reference {
-                if let Some(y) = frames
-                    .iter()
-                    .map(|i| r[i])
-                    .find(|&v| v.is_finite() && v != x)
-                {
-                    check_reference(id, Some(x), Some(y), names.fstar_reference)?;
-                }
+            let (reference, other) = episode_reference(frames, r);
+            s.reference = reference;
+            if let Some(y) = other {
+                check_reference(id, reference, Some(y), names.fstar_reference)?;
             }
             s.fstar = Some(match chunk.frame_index {
                 None => {
                     // Frames in time order: eligible until the first contact.
-                    let first = frames.iter().position(contact);
+                    let first = match (frames, chunk.fz) {
+                        (_, None) => None,
+                        (Positions::Run(a, b), Some(fz)) => {
+                            fz[a..b].iter().position(|&v| v <= threshold)
+                        }
+                        _ => frames.iter().position(contact),
+                    };
                     let before = frames.prefix(first.unwrap_or(frames.len()));
                     FstarFrames::Sequential {
-                        preds: before
-                            .iter()
-                            .filter(|&i| candidate(i))
-                            .map(|i| p[i])
-                            .collect(),
+                        preds: match (before, chunk.eligible) {
+                            // No frame before the first contact is a contact.
+                            (Positions::Run(a, b), None) => p[a..b].to_vec(),
+                            _ => before
+                                .iter()
+                                .filter(|&i| candidate(i))
+                                .map(|i| p[i])
+                                .collect(),
+                        },
                         contact_seen: first.is_some(),
                     }
                 }
@@ -1023,6 +1028,33 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
         Some((_, err)) => Err(err),
         None => Ok(states),
     }
+}
+
+/// An episode's reference F*: its first finite value, and the first finite
+/// value that differs from it (which makes the episode an error), if any.
+fn episode_reference(frames: Positions<'_>, r: &[f32]) -> (Option<f32>, Option<f32>) {
+    let Positions::Run(a, b) = frames else {
+        let first = frames.iter().map(|i| r[i]).find(|v| v.is_finite());
+        let other = first.and_then(|x| {
+            frames
+                .iter()
+                .map(|i| r[i])
+                .find(|&v| v.is_finite() && v != x)
+        });
+        return (first, other);
+    };
+    let run = &r[a..b];
+    let Some(k) = run.iter().position(|v| v.is_finite()) else {
+        return (None, None);
+    };
+    let x = run[k];
+    let differs = |v: &f32| v.is_finite() & (*v != x);
+    // A branch-free (vectorised) test per block; the value only where one differs.
+    let other = run[k..]
+        .chunks(64)
+        .find(|c| c.iter().fold(false, |acc, v| acc | differs(v)))
+        .and_then(|c| c.iter().copied().find(differs));
+    (Some(x), other)
 }
 
 /// Per-component sums of `|p - t|` (in f64) over a block of whole wrench frames

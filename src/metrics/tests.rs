@@ -483,3 +483,43 @@ fn wrench_sorted_and_masked_paths_agree_bit_for_bit() {
     assert_eq!(a, b);
     assert_eq!(a.episodes, vec![0, 1, 2]);
 }
+
+#[test]
+fn fstar_runs_and_interleaved_frames_agree() {
+    // Two episodes of 150 frames (more than one 64-frame block), NaN references
+    // at the start of one, contact from frame 30 (episode 0) and none (episode 1).
+    let n = 150;
+    let mut ep = Vec::new();
+    let (mut pred, mut reference, mut fz) = (Vec::new(), Vec::new(), Vec::new());
+    for e in 0..2i64 {
+        for i in 0..n {
+            ep.push(e * 5);
+            pred.push(-((i * 7 % 31) as f32) * 0.1 - e as f32);
+            reference.push(if e == 1 && i < 70 {
+                f32::NAN
+            } else {
+                -1.5 - e as f32
+            });
+            fz.push(if e == 0 && i >= 30 { -1.0 } else { 0.0 });
+        }
+    }
+    // Interleaved: frames of the two episodes alternate (time order kept).
+    let order: Vec<usize> = (0..n).flat_map(|i| [i, n + i]).collect();
+    let pick = |v: &[f32]| order.iter().map(|&i| v[i]).collect::<Vec<f32>>();
+    let ep_i: Vec<i64> = order.iter().map(|&i| ep[i]).collect();
+    let run = |ep: &[i64], pred: &[f32], reference: &[f32], fz: &[f32]| {
+        fstar_errors(pred, reference, ep, None, Some(fz), 0.2)
+    };
+    let a = run(&ep, &pred, &reference, &fz).unwrap();
+    let b = run(&ep_i, &pick(&pred), &pick(&reference), &pick(&fz)).unwrap();
+    assert_eq!(a, b);
+    assert_eq!(a.eligible_frames, vec![30, 150]);
+    assert_eq!(a.reference, vec![-1.5, -2.5]);
+    // A second reference value late in an episode: the same error either way.
+    let mut bad = reference.clone();
+    bad[n + 140] = -9.0;
+    let ea = run(&ep, &pred, &bad, &fz).unwrap_err();
+    let eb = run(&ep_i, &pick(&pred), &pick(&bad), &pick(&fz)).unwrap_err();
+    assert_eq!(ea.to_string(), eb.to_string());
+    assert!(ea.to_string().contains("episode 5"), "{ea}");
+}
