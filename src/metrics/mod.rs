@@ -1002,7 +1002,11 @@ fn episode_partials(chunk: &Chunk<'_>, config: &Config) -> Result<Vec<(i64, Epis
         + 2 * usize::from(deformation.is_some())
         + 4 * usize::from(chunk.fstar.is_some());
     if n.saturating_mul(per_frame) < PARALLEL_MIN_VALUES {
-        return (0..episodes.len()).map(build).collect();
+        let mut states = Vec::with_capacity(episodes.len());
+        for e in 0..episodes.len() {
+            states.push(build(e)?);
+        }
+        return Ok(states);
     }
     // The states are collected in episode order (an indexed collect writes
     // them in place); the error reported is the first episode's, whatever the
