@@ -4,6 +4,9 @@
 //! unsorted (SPEC section 0). [`Episodes`] is a CSR-style index: for each episode,
 //! in ascending id order, the positions of its frames in the original arrays, in
 //! their original (time) order. Labels, metrics and replay all iterate over it.
+//! A sorted index (the usual layout) is stored as runs only: [`Episodes::positions`]
+//! gives each episode's frames as a range, and the per-frame list behind
+//! [`Episodes::frames`] is built on first use.
 //!
 //! [`median`] is the one per-episode median of the crate (the F* label, the
 //! metrics' F* prediction and the controller's latched window all use it).
