@@ -15,6 +15,7 @@ from zerotouch.sim.objects import CATALOG, TRAINING_OBJECTS
 from zerotouch.sim.protocol import CONDITIONS, PAPER_CONDITIONS, TRAINING_CONDITIONS, make_trial
 
 SMALL = GeneratorConfig(image_size=16)
+FIRM = GeneratorConfig(image_size=16, firm_splits=("train", "validation"))
 
 
 def test_default_plan_follows_the_paper() -> None:
@@ -90,9 +91,33 @@ def test_episode_is_the_reference_demonstration() -> None:
     assert meta["split"] == "train" and meta["condition"] == spec.condition and meta["object"] == spec.object
 
 
+def test_firm_episode_closes_harder_than_the_demonstration() -> None:
+    spec = episode_specs(1, 0, 0, seed=3)[0]
+    config = GeneratorConfig(image_size=16)
+    frames, meta = record_episode(spec, config)
+    firm = gen.record_firm_episode(spec, meta, config)
+    assert firm is not None
+    ff, fm = firm
+    assert fm["kind"] == "firm" and not fm["demonstration"] and meta["demonstration"]
+    assert fm["fstar_ref"] == meta["fstar_ref"] and fm["trial_seed"] == meta["trial_seed"]
+    # the target lies between 1.3x the demonstration's and 0.8x the object's limit
+    assert 1.3 * abs(meta["demo_target"]) <= -fm["firm_target"] <= 0.8 * meta["compression_limit"]
+    # the recorded force goes beyond the demonstration's, up to the firm target
+    assert ff["observation.wrench"][:, 2].min() < frames["observation.wrench"][:, 2].min()
+    assert abs(float(np.median(ff["observation.wrench"][fm["start_hold"]:, 2])) - fm["firm_target"]) < 0.2 * abs(fm["firm_target"])
+    # deterministic
+    again = gen.record_firm_episode(spec, meta, config)
+    assert again is not None and again[1]["firm_target"] == fm["firm_target"]
+    np.testing.assert_array_equal(again[0]["observation.wrench"], ff["observation.wrench"])
+    with pytest.raises(ValueError, match="firm_range"):
+        GeneratorConfig(firm_range=(0.5, 0.8))
+    with pytest.raises(ValueError, match="firm_splits"):
+        GeneratorConfig(firm_splits=("holdout",))
+
+
 def test_generation_is_deterministic_and_resumable(tmp_path, monkeypatch) -> None:
     specs = episode_specs(2, 1, 1, seed=5)
-    a = generate_dataset(tmp_path / "a", specs, SMALL, workers=2, progress=False)
+    a = generate_dataset(tmp_path / "a", specs, FIRM, workers=2, progress=False)
     # a run killed after one episode, then started again: it records only the rest
     calls: list[str] = []
     real = gen.record_episode
@@ -105,7 +130,7 @@ def test_generation_is_deterministic_and_resumable(tmp_path, monkeypatch) -> Non
 
     monkeypatch.setattr(gen, "record_episode", dies_after_one)
     with pytest.raises(KeyboardInterrupt):
-        generate_dataset(tmp_path / "b", specs, SMALL, workers=1, progress=False)
+        generate_dataset(tmp_path / "b", specs, FIRM, workers=1, progress=False)
     assert (tmp_path / "b.partial").is_dir() and not (tmp_path / "b").exists()
 
     def counts(spec, config=None):
@@ -113,7 +138,7 @@ def test_generation_is_deterministic_and_resumable(tmp_path, monkeypatch) -> Non
         return real(spec, config)
 
     monkeypatch.setattr(gen, "record_episode", counts)
-    b = generate_dataset(tmp_path / "b", specs, SMALL, workers=1, progress=False)
+    b = generate_dataset(tmp_path / "b", specs, FIRM, workers=1, progress=False)
     assert len(calls) == len(specs)  # one before the kill, the other three after
     assert not (tmp_path / "b.partial").exists()
     da, db = load_lerobot(a), load_lerobot(b)
@@ -121,15 +146,27 @@ def test_generation_is_deterministic_and_resumable(tmp_path, monkeypatch) -> Non
     np.testing.assert_array_equal(da.images(), db.images())
     np.testing.assert_array_equal(da.episode_index, db.episode_index)
     ea = da.episodes
-    assert list(ea["split"]) == ["train", "train", "validation", "test"]
-    assert list(ea["condition"])[-1] == "unseen_object" and bool(ea["success"].all())
+    demos = ea[ea["demonstration"].astype(bool)]
+    assert list(demos["split"]) == ["train", "train", "validation", "test"]
+    assert list(demos["condition"])[-1] == "unseen_object" and bool(demos["success"].all())
+    # every train/validation configuration is followed by its firm episode; test has none
+    firm = ea[~ea["demonstration"].astype(bool)]
+    assert list(ea["kind"]) == ["demonstration", "firm"] * 3 + ["demonstration"]
+    assert list(firm["trial_seed"]) == list(demos["trial_seed"])[:3]
+    assert np.all(firm["peak_compression"].to_numpy() > demos["peak_compression"].to_numpy()[:3])
     record = json.loads((a / "meta" / gen.GENERATOR_RECORD).read_text())
-    assert record["episodes"] == {"train": 2, "validation": 1, "test": 1} and record["record_every"] == 2
+    assert record["demonstrations"] == {"train": 2, "validation": 1, "test": 1} and record["record_every"] == 2
+    assert record["episodes"] == {"train": 4, "validation": 2, "test": 1}
+    # firm episodes supervise the wrench, not F*: only demonstrations get an F* label
+    from zerotouch.training import fstar_targets
+
+    _, _, labels = fstar_targets(da)
+    np.testing.assert_array_equal(np.asarray(labels.eligible), ea["demonstration"].astype(bool).to_numpy())
     # a different plan does not reuse another plan's shards
     (tmp_path / "c.partial").mkdir()
     (tmp_path / "c.partial" / "plan.sha256").write_text("0" * 64)
     with pytest.raises(ValueError, match="different plan"):
-        generate_dataset(tmp_path / "c", specs, SMALL, workers=1, progress=False)
+        generate_dataset(tmp_path / "c", specs, FIRM, workers=1, progress=False)
 
 
 def test_a_failed_search_is_replaced_by_the_next_configuration(tmp_path, monkeypatch) -> None:
@@ -156,4 +193,7 @@ def test_generate_cli(tmp_path) -> None:
                  "--image-size", "16", "--no-progress"]) == 0
     ds = load_lerobot(tmp_path / "g")
     assert ds.fps == 25 and list(ds.episodes["split"]) == ["train"]
+    assert main(["generate", "--out", str(tmp_path / "f"), "--train", "1", "--validation", "0", "--test", "0",
+                 "--image-size", "16", "--firm", "--no-progress"]) == 0
+    assert list(load_lerobot(tmp_path / "f").episodes["kind"]) == ["demonstration", "firm"]
     assert main(["generate", "--out", str(tmp_path / "h"), "--record-every", "3", "--no-progress"]) == 2

@@ -158,7 +158,7 @@ def run_pipeline_demo(
         import shutil
 
         shutil.rmtree(data_root)
-    gen = GeneratorConfig(image_size=image_size)
+    gen = GeneratorConfig(image_size=image_size, firm_splits=())  # demonstrations only: the paper's evaluation data
     generate_dataset(data_root, episode_specs(*episodes, seed=seed), gen, progress=progress)
     ds = load_lerobot(data_root)
     t0 = lap("simulate_and_write", t0)
@@ -190,8 +190,7 @@ def run_pipeline_demo(
     t0 = lap("decoder_inference", t0)
 
     # 4. F* labels from the simulated pad-force traces
-    success = ds.episode_values("success").astype(bool)
-    lab = zl.extract_fstar(ds.fz, ds.gripper, ds.episode_index, success=success)
+    lab = zl.extract_fstar(ds.fz, ds.gripper, ds.episode_index, success=ds.fstar_success())
     ref = np.full(len(ds), np.nan, np.float32)
     lut = {int(e): float(f) for e, f, ok in zip(lab.episode, lab.fstar, lab.eligible) if ok}
     for e, f in lut.items():

@@ -302,8 +302,9 @@ def fstar_targets(ds: GraspDataset) -> tuple[NDArray[np.float32], NDArray[np.boo
     """F* labels of a dataset's episodes, broadcast to frames.
 
     Uses :func:`zerotouch.labels.extract_fstar` on the recorded ``Fz`` and gripper
-    traces (with the episode ``success`` column when the dataset has one) and the
-    pre-contact mask.
+    traces (with :meth:`GraspDataset.fstar_success <zerotouch.datasets.lerobot.GraspDataset.fstar_success>`:
+    the ``success`` column and-ed with ``demonstration``, when the dataset has them)
+    and the pre-contact mask.
 
     Args:
         ds: the dataset.
@@ -315,8 +316,7 @@ def fstar_targets(ds: GraspDataset) -> tuple[NDArray[np.float32], NDArray[np.boo
     """
     from zerotouch import labels as zl
 
-    success = ds.episode_values("success").astype(bool) if "success" in ds.episodes.columns else None
-    lab = zl.extract_fstar(ds.fz, ds.gripper, ds.episode_index, success=success)
+    lab = zl.extract_fstar(ds.fz, ds.gripper, ds.episode_index, success=ds.fstar_success())
     fstar = np.asarray(lab.per_frame(ds.episode_index), dtype=np.float32)
     mask = np.asarray(zl.precontact_mask(ds.fz, ds.episode_index), dtype=bool) & np.isfinite(fstar)
     return fstar, mask, lab

@@ -58,6 +58,9 @@ def add_subcommands(subparsers: Any) -> None:
     g.add_argument("--workers", type=int, default=2, help="processes (default %(default)s)")
     g.add_argument("--image-size", type=int, default=64, help="wrist image side, pixels (default %(default)s)")
     g.add_argument("--record-every", type=int, default=2, help="record every k-th 50 Hz tick (default %(default)s)")
+    g.add_argument("--firm", action="store_true",
+                   help="also record a firm episode per train/validation configuration (closed harder than its "
+                        "demonstration; supervises the wrench, never F*)")
     g.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     g.set_defaults(func=_generate)
 
@@ -102,10 +105,15 @@ def _generate(args: argparse.Namespace) -> int:
 
     try:
         specs = episode_specs(args.train, args.validation, args.test, seed=args.seed)
-        config = GeneratorConfig(image_size=args.image_size, record_every=args.record_every)
+        firm = ("train", "validation") if args.firm else ()
+        config = GeneratorConfig(image_size=args.image_size, record_every=args.record_every, firm_splits=firm)
         root = generate_dataset(args.out, specs, config, workers=args.workers, progress=not args.no_progress)
     except ValueError as e:
         print(f"zerotouch generate: error: {e}", file=sys.stderr)
         return 2
-    print(f"wrote {root} ({len(specs)} episodes)")
+    import json
+
+    record = json.loads((root / "meta" / "zerotouch_generator.json").read_text())
+    total = sum(record["episodes"].values())
+    print(f"wrote {root} ({len(specs)} demonstrations, {total - len(specs)} firm episodes, {record['wall_time_s']:.0f} s)")
     return 0

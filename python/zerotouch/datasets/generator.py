@@ -16,6 +16,18 @@ approach, the closing, the settle, the lift and the 2 s hold. A configuration wh
 search finds no successful closure is skipped and replaced by the next configuration
 of the same condition (deterministically, and counted in ``info.json``).
 
+**Firm episodes.** A demonstration never presses harder than the object's F*, so a
+model trained on demonstrations alone has never seen a stronger force and
+under-estimates ``Fz`` beyond it (a closed loop then squeezes on). With
+``GeneratorConfig(firm_splits=("train", "validation"))`` (``zerotouch generate
+--firm``) each train and validation configuration also gets a *firm* episode
+(:func:`record_firm_episode`): the same configuration closed with the true force to
+a stronger target, drawn between 1.3x the demonstration's and 0.8x the object's
+compression limit. It follows its demonstration in the dataset, has ``kind ==
+"firm"`` and ``demonstration == False`` in its metadata and supervises the wrench
+and the tactile maps only: F* labels come from demonstrations
+(:func:`zerotouch.training.fstar_targets`). Test episodes are demonstrations only.
+
 Frames are recorded every ``record_every``-th control tick (default 2: the 50 Hz
 control loop recorded at 25 fps). Per frame: the wrist-camera RGB image
 (:func:`zerotouch.sim.make_renderer`, camera :data:`zerotouch.sim.WRIST_CAMERA`), the
@@ -160,6 +172,15 @@ class GeneratorConfig:
         protocol: the trial protocol (the benchmark's by default).
         search: the reference-F* search (the benchmark's by default).
         pad: the elastic-pad model of the tactile maps.
+        firm_splits: splits whose configurations also get a *firm* episode (see
+            :func:`record_firm_episode`): the same configuration closed to a
+            stronger force, so that the wrench and the tactile maps are supervised
+            beyond the just-holding force of the demonstration. Firm episodes
+            carry no F* label (``demonstration`` is false). Default: none (the
+            paper's data: demonstrations only); e.g. ``("train", "validation")``.
+        firm_range: ``(a, b)``: a firm episode's closing target is drawn uniformly
+            between ``a`` times the demonstration's target and ``b`` times the
+            object's compression limit.
         settle_frames: ignored (kept for old call sites: the protocol fixes the timing).
         lift_hold_frames: ignored (as ``settle_frames``).
     """
@@ -169,6 +190,8 @@ class GeneratorConfig:
     protocol: Any = field(default_factory=_default_protocol)
     search: Any = field(default_factory=_default_search)
     pad: PadModel = PadModel(height=0.030, width=0.024)
+    firm_splits: tuple[str, ...] = ()
+    firm_range: tuple[float, float] = (1.3, 0.8)
     settle_frames: int | None = None
     lift_hold_frames: int | None = None
 
@@ -177,6 +200,11 @@ class GeneratorConfig:
             raise ValueError(f"image_size: expected an integer in [8, 1024], found {self.image_size!r}")
         if isinstance(self.record_every, bool) or not isinstance(self.record_every, int) or not 1 <= self.record_every <= 100:
             raise ValueError(f"record_every: expected an integer in [1, 100], found {self.record_every!r}")
+        if any(s not in SPLITS for s in self.firm_splits):
+            raise ValueError(f"firm_splits: expected splits from {list(SPLITS)}, found {self.firm_splits!r}")
+        a, b = self.firm_range
+        if not (1.0 <= a <= 10.0 and 0.0 < b <= 1.0):
+            raise ValueError(f"firm_range: expected (a, b) with 1 <= a <= 10 and 0 < b <= 1, found {self.firm_range!r}")
         hz = float(self.protocol.control_hz) / self.record_every
         if abs(hz - round(hz)) > 1e-9:
             raise ValueError(f"record_every: expected a divisor of the control rate {self.protocol.control_hz} Hz, found {self.record_every}")
@@ -379,7 +407,6 @@ def record_episode(spec: EpisodeSpec, config: GeneratorConfig | None = None) -> 
     Raises:
         NoDemonstrationError: the search found no successful closure.
     """
-    from zerotouch.sim.protocol import PHASES
     from zerotouch.sim.reference import find_reference, replay_demo
 
     config = config or GeneratorConfig()
@@ -392,6 +419,64 @@ def record_episode(spec: EpisodeSpec, config: GeneratorConfig | None = None) -> 
         demo = replay_demo(trial, ref, rec, spec=config.protocol, search=config.search)
     finally:
         rec.close()
+    meta = {
+        "fstar_ref": float(ref.fstar),
+        "demo_target": float(ref.demo_target),
+        "required_force": -float(ref.demo_target),
+        "search_trials": len(ref.trials),
+    }
+    return _episode(spec, trial, rec, demo, config, kind="demonstration", extra=meta)
+
+
+def record_firm_episode(
+    spec: EpisodeSpec, demo_meta: dict[str, Any], config: GeneratorConfig | None = None
+) -> tuple[dict[str, NDArray[Any]], dict[str, Any]] | None:
+    """Record the *firm* episode of ``spec``'s configuration (after its demonstration).
+
+    The same configuration, closed with the true force to a stronger target than
+    the demonstration's: uniform (seeded by the trial seed) between
+    ``config.firm_range[0]`` times the demonstration's target and
+    ``config.firm_range[1]`` times the object's compression limit. It supervises
+    the wrench and the tactile maps beyond the just-holding force (a model that
+    only ever sees demonstrations never sees a force stronger than the object's
+    F*). Its metadata keeps the configuration's ``fstar_ref`` and
+    ``demo_target`` and has ``kind == "firm"``, ``demonstration == False`` and
+    ``firm_target``; ``success`` is the firm trial's own outcome.
+
+    Args:
+        spec: the planned episode.
+        demo_meta: the demonstration's metadata (:func:`record_episode`).
+        config: generator settings.
+
+    Returns:
+        ``(frames, meta)``, or ``None`` when the object's limit leaves no room
+        above the demonstration.
+    """
+    from zerotouch.sim.reference import _demo_trial
+
+    config = config or GeneratorConfig()
+    trial = spec.trial()
+    lo = config.firm_range[0] * abs(float(demo_meta["demo_target"]))
+    hi = config.firm_range[1] * float(trial.obj.compression_limit)
+    if not hi > lo:
+        return None
+    u = float(np.random.default_rng([int(trial.seed), 0xF12A]).uniform())
+    target = -(lo + u * (hi - lo))
+    rec = _TickRecorder(config)
+    try:
+        result = _demo_trial(trial, target, config.protocol, config.search, rec)
+    finally:
+        rec.close()
+    extra = {k: demo_meta[k] for k in ("fstar_ref", "demo_target", "required_force", "search_trials")}
+    return _episode(spec, trial, rec, result, config, kind="firm", extra={**extra, "firm_target": target})
+
+
+def _episode(
+    spec: EpisodeSpec, trial: Any, rec: _TickRecorder, result: Any, config: GeneratorConfig, *, kind: str, extra: dict[str, Any]
+) -> tuple[dict[str, NDArray[Any]], dict[str, Any]]:
+    """The frames and the ``zerotouch.episode`` metadata of one recorded trial."""
+    from zerotouch.sim.protocol import PHASES
+
     frames = {k: np.stack([f[k] for f in rec.frames]) for k in rec.frames[0]}
     starts = {p: rec.phases.index(p) for p in PHASES if p in rec.phases}
     obj = trial.obj
@@ -400,21 +485,21 @@ def record_episode(spec: EpisodeSpec, config: GeneratorConfig | None = None) -> 
         "condition": spec.condition,
         "object": obj.name,
         "appearance": obj.appearance,
+        "kind": kind,
+        "demonstration": kind == "demonstration",
         "trial_index": spec.index,
         "trial_seed": int(trial.seed),
         "stream_seed": int(spec.seed),
-        "fstar_ref": float(ref.fstar),
-        "demo_target": float(ref.demo_target),
-        "required_force": -float(ref.demo_target),
-        "search_trials": len(ref.trials),
+        **extra,
         "closing_start": int(starts.get("closing", 0)),
         **{f"start_{p}": int(i) for p, i in starts.items()},
-        "success": bool(demo.success),
-        "lifted": float(demo.lift),
-        "peak_compression": float(demo.peak_compression),
+        "success": bool(result.success),
+        "lifted": float(result.lift),
+        "peak_compression": float(result.peak_compression),
         "mass": float(obj.mass),
         "friction": float(obj.friction),
         "compression_limit": float(obj.compression_limit),
+        "half_width": float(obj.half_width),
         "offset": float(trial.offset),
         **{f"position_{a}": float(x) for a, x in zip("xyz", trial.pose.position)},
         "yaw": float(trial.pose.yaw),
@@ -446,9 +531,16 @@ def _job(args: tuple[EpisodeSpec, GeneratorConfig, str]) -> tuple[EpisodeSpec, b
         return spec, False, time.perf_counter() - t0
     tmp = base.with_suffix(".tmp.npz")
     arrays: dict[str, Any] = {"__meta__": np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **frames}
+    firm = record_firm_episode(spec, meta, config) if spec.split in config.firm_splits else None
+    if firm is not None:
+        arrays["__firm_meta__"] = np.frombuffer(json.dumps(firm[1]).encode(), dtype=np.uint8)
+        arrays.update({_FIRM + k: v for k, v in firm[0].items()})
     np.savez(tmp, **arrays)
     os.replace(tmp, base.with_suffix(".npz"))
     return spec, True, time.perf_counter() - t0
+
+
+_FIRM = "firm:"  # shard key prefix of a configuration's firm episode
 
 
 def _status(work: Path, spec: EpisodeSpec) -> bool | None:
@@ -611,21 +703,24 @@ def generate_dataset(
         shutil.rmtree(out_dir)
     writer = LeRobotWriter(out_dir, features(config.image_size, (config.pad.gh, config.pad.gw)), fps=config.fps, robot_type="zerotouch_sim_parallel_gripper")
     ranges: dict[str, list[int]] = {}
-    for k, s in enumerate(specs):
+    for s in specs:
         g = (s.split, s.condition, s.seed)
         j = slot.get(g, 0)
         slot[g] = j + 1
         index = selected[g][0][j]
         with np.load(work / (_shard_name(EpisodeSpec(s.split, s.condition, index, s.seed)) + ".npz")) as z:
-            meta = json.loads(bytes(z["__meta__"]).decode())
-            frames = {name: z[name] for name in z.files if name != "__meta__"}
-        writer.add_episode(frames, task=f"grasp the {meta['appearance']} and lift it 5 cm", meta=meta)
-        r = ranges.setdefault(s.split, [k, k + 1])
-        r[1] = k + 1
+            episodes = [("__meta__", "")] + ([("__firm_meta__", _FIRM)] if "__firm_meta__" in z.files else [])
+            for meta_key, prefix in episodes:
+                meta = json.loads(bytes(z[meta_key]).decode())
+                frames = {name[len(prefix):]: z[name] for name in z.files if not name.startswith("__") and name.startswith(prefix) and (prefix or not name.startswith(_FIRM))}
+                e = writer.add_episode(frames, task=f"grasp the {meta['appearance']} and lift it 5 cm", meta=meta)
+                r = ranges.setdefault(s.split, [e, e + 1])
+                r[1] = e + 1
     writer.finalize(splits={name: (v[0], v[1]) for name, v in ranges.items()})
     skipped_total = {f"{g[0]}/{g[1]}": sel[1] for g, sel in selected.items() if sel[1]}
     record = {
         "episodes": {name: v[1] - v[0] for name, v in ranges.items()},
+        "demonstrations": {name: sum(1 for s in specs if s.split == name) for name in ranges},
         "skipped_configurations": skipped_total,
         "record_every": config.record_every,
         "control_hz": float(config.protocol.control_hz),

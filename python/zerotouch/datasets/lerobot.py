@@ -602,6 +602,20 @@ class GraspDataset:
         lut = dict(zip(self.episodes["episode_index"].to_numpy(), self.episodes[column].to_numpy()))
         return np.array([lut[e] for e in self.episode_index])
 
+    def fstar_success(self) -> NDArray[np.bool_] | None:
+        """The per-frame ``success`` flags that F* labelling reads (``extract_fstar(success=)``).
+
+        ``success`` where the dataset has that column, and-ed with
+        ``demonstration`` where it has that one: a generator's *firm* episodes
+        (:func:`zerotouch.datasets.generator.record_firm_episode`) close harder than
+        the configuration needs, so their settled force is not an F* label.
+        ``None`` when the dataset has neither column (every episode counts).
+        """
+        flags = [self.episode_values(c).astype(bool) for c in ("success", "demonstration") if c in self.episodes.columns]
+        if not flags:
+            return None
+        return np.logical_and.reduce(flags) if len(flags) > 1 else flags[0]
+
 
 _VIDEO_CACHE: dict[tuple[str, float], tuple[NDArray[np.float64], NDArray[np.uint8]]] = {}
 

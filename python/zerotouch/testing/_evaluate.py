@@ -201,10 +201,10 @@ def _success(data: Any) -> Any:
     s = getattr(data, "success", None)
     if isinstance(s, np.ndarray) and s.shape == np.shape(data.episode_index):
         return s.astype(bool)
-    episodes = getattr(data, "episodes", None)
-    values = getattr(data, "episode_values", None)
-    if callable(values) and episodes is not None and "success" in getattr(episodes, "columns", ()):
-        return np.asarray(values("success")).astype(bool)
+    flags = getattr(data, "fstar_success", None)  # GraspDataset: success and demonstration
+    if callable(flags):
+        f = flags()
+        return None if f is None else np.asarray(f).astype(bool)
     return None
 
 
