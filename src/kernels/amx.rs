@@ -19,7 +19,7 @@ pub fn available() -> bool {
 }
 
 #[cfg(target_arch = "x86_64")]
-pub(crate) use imp::{block_32x32, gemm_bf16, TileState};
+pub(crate) use imp::{block_32x32, gemm_bf16, gemm_tiled, TileState, TiledStore};
 
 #[cfg(not(target_arch = "x86_64"))]
 mod imp {
@@ -280,6 +280,251 @@ mod imp {
                         );
                     }
                 }
+            }
+        }
+        drop(tiles);
+    }
+
+    /// Steps (32 inputs each) summed in the C tiles before they go through
+    /// memory (a 32 x 32 block in L1) in [`gemm_tiled`]: 1536 inputs, all of
+    /// ViT-S/B's products in one pass.
+    const PASS_STEPS: usize = 48;
+
+    /// Where [`gemm_tiled`] writes its result.
+    pub(crate) enum TiledStore<'a> {
+        /// `out[i, j] = c + bias (+ out[i, j])`, rows `0..m` of stride `ldc`.
+        F32 {
+            out: &'a mut [f32],
+            ldc: usize,
+            accumulate: bool,
+        },
+        /// `act(c + bias)` rounded to bf16, in the tile layout of
+        /// [`crate::kernels::Tiled`] (`round_up(m, 32)` x `round_up(n, 32)`);
+        /// padded rows and columns are written as zero.
+        Act {
+            out: &'a mut [u16],
+            act: &'a dyn Fn(&mut [f32]),
+        },
+    }
+
+    /// One 32 x 32 fp32 block `c (+)= a b` over `steps` steps, `a` in the tile
+    /// layout (per step one 2 KiB block: 32 rows of 64 bytes), `b0`, `b1` one
+    /// KiB tile per step, `c` row-major with rows 128 bytes apart; `c` is read
+    /// first when `load`, else the sum starts at zero.
+    ///
+    /// # Safety
+    /// A live [`TileState`]; `a` readable for `steps` x 2 KiB (steps 2 KiB
+    /// apart), `b0`, `b1` for `steps` KiB; `c` readable and writable for
+    /// 32 x 128 bytes.
+    #[inline(always)]
+    unsafe fn block_tiled(
+        _tiles: &TileState,
+        a: *const u8,
+        b0: *const u8,
+        b1: *const u8,
+        steps: usize,
+        c: *mut f32,
+        load: bool,
+    ) {
+        // SAFETY: the caller's contract: every tile load or store touches 16
+        // rows of 64 bytes inside the ranges above.
+        unsafe {
+            let c1 = c.cast::<u8>().add(16 * 128).cast::<f32>();
+            if load {
+                asm!(
+                    "tileloadd tmm0, [{c0} + {s} * 1]",
+                    "tileloadd tmm1, [{c1} + {s} * 1]",
+                    "tileloadd tmm2, [{c2} + {s} * 1]",
+                    "tileloadd tmm3, [{c3} + {s} * 1]",
+                    c0 = in(reg) c,
+                    c1 = in(reg) c.add(16),
+                    c2 = in(reg) c1,
+                    c3 = in(reg) c1.add(16),
+                    s = in(reg) 128usize,
+                    options(nostack, readonly)
+                );
+            } else {
+                asm!(
+                    "tilezero tmm0",
+                    "tilezero tmm1",
+                    "tilezero tmm2",
+                    "tilezero tmm3",
+                    options(nostack, nomem)
+                );
+            }
+            for s in 0..steps {
+                let a0 = a.add(s * 2048);
+                asm!(
+                    "tileloadd tmm4, [{a0} + {sa} * 1]",
+                    "tileloadd tmm6, [{b0} + {sa} * 1]",
+                    "tileloadd tmm7, [{b1} + {sa} * 1]",
+                    "tdpbf16ps tmm0, tmm4, tmm6",
+                    "tileloadd tmm5, [{a1} + {sa} * 1]",
+                    "tdpbf16ps tmm1, tmm4, tmm7",
+                    "tdpbf16ps tmm2, tmm5, tmm6",
+                    "tdpbf16ps tmm3, tmm5, tmm7",
+                    a0 = in(reg) a0,
+                    a1 = in(reg) a0.add(1024),
+                    b0 = in(reg) b0.add(s * 1024),
+                    b1 = in(reg) b1.add(s * 1024),
+                    sa = in(reg) 64usize,
+                    options(nostack, readonly)
+                );
+            }
+            asm!(
+                "tilestored [{c0} + {s} * 1], tmm0",
+                "tilestored [{c1} + {s} * 1], tmm1",
+                "tilestored [{c2} + {s} * 1], tmm2",
+                "tilestored [{c3} + {s} * 1], tmm3",
+                c0 = in(reg) c,
+                c1 = in(reg) c.add(16),
+                c2 = in(reg) c1,
+                c3 = in(reg) c1.add(16),
+                s = in(reg) 128usize,
+                options(nostack)
+            );
+        }
+    }
+
+    /// `C = A W^T + bias` on AMX with `A` in the tile layout: `mp / 32` row
+    /// blocks of `kp / 32` blocks of 32 x 32 bf16 (2 KiB each, row-major
+    /// inside), `panels` the packed weight (`round_up(n, 32)` x `kp`). Per
+    /// row block (in L1 for up to 384 inputs) and 32-column strip, the sums
+    /// stay in the four C tiles for [`PASS_STEPS`] steps at a time (passes
+    /// beyond the first reload them from an L1 block), then the block is
+    /// stored as `store` says, for rows `0..m` (zero rows `m..mp` in the tile
+    /// layout).
+    ///
+    /// On this class of CPU a tile load costs about three `tdpbf16ps`
+    /// (measured: 4 loads ~66 ns, 4 products ~21 ns), so the four loads per
+    /// four products of the 2 x 2 block bound the product, whatever the loop
+    /// order; row blocks outside measured 5-9% faster than column strips
+    /// outside over the ViT-S encoder.
+    ///
+    /// # Safety
+    /// AMX enabled for this process and AVX-512F/BW/BF16 present;
+    /// `mp % 32 == 0`, `kp % 32 == 0`, `m <= mp`; `a.len() >= mp * kp`;
+    /// `panels.len() == round_up(n, 32) * kp`; `bias` has `n` values; an
+    /// `F32` output holds `m` rows of stride `ldc >= n`, an `Act` output
+    /// `mp * round_up(n, 32)` values.
+    #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn gemm_tiled(
+        panels: &[u16],
+        a: &[u16],
+        mp: usize,
+        kp: usize,
+        m: usize,
+        n: usize,
+        bias: Option<&[f32]>,
+        mut store: TiledStore<'_>,
+    ) {
+        let np = n.div_ceil(NR) * NR;
+        assert!(mp.is_multiple_of(32) && kp.is_multiple_of(KB) && m <= mp);
+        assert!(a.len() >= mp * kp && panels.len() == np * kp);
+        assert!(bias.is_none_or(|b| b.len() == n));
+        match &store {
+            TiledStore::F32 { out, ldc, .. } => {
+                assert!(*ldc >= n && (m == 0 || out.len() >= (m - 1) * ldc + n))
+            }
+            TiledStore::Act { out, .. } => assert!(out.len() >= mp * np),
+        }
+        let steps = kp / KB;
+        let blocks = mp / 32;
+        let out_blocks = np / 32;
+        // The store of the 32 x 32 sums `c` of row block `rb`, columns `jb..`.
+        let mut finish = |rb: usize, jb: usize, c: &mut [f32]| {
+            let cols = (n - jb).min(NR);
+            let bias = bias.map(|b| &b[jb..jb + cols]);
+            let live = m.saturating_sub(rb * 32).min(32);
+            match &mut store {
+                TiledStore::F32 {
+                    out,
+                    ldc,
+                    accumulate,
+                } => {
+                    for (r, c) in c.chunks_exact(32).take(live).enumerate() {
+                        let row = rb * 32 + r;
+                        // SAFETY: `row < m` and `jb + cols <= n <= ldc`, so
+                        // the row segment is inside `out` (asserted); `c`
+                        // holds 32 values, `bias` `cols`.
+                        unsafe {
+                            let acc = [
+                                _mm512_loadu_ps(c.as_ptr()),
+                                _mm512_loadu_ps(c.as_ptr().add(16)),
+                            ];
+                            store_row(
+                                acc,
+                                out.as_mut_ptr().add(row * *ldc + jb),
+                                cols,
+                                1.0,
+                                bias.map_or(std::ptr::null(), |b| b.as_ptr()),
+                                *accumulate,
+                            );
+                        }
+                    }
+                }
+                TiledStore::Act { out, act } => {
+                    if let Some(b) = bias {
+                        for row in c.chunks_exact_mut(32).take(live) {
+                            row.iter_mut().zip(b).for_each(|(v, b)| *v += b);
+                        }
+                    }
+                    act(&mut c[..live * 32]);
+                    let dst = &mut out[(rb * out_blocks + jb / 32) * 1024..][..1024];
+                    let mask: __mmask32 = if cols == 32 {
+                        u32::MAX
+                    } else {
+                        (1u32 << cols) - 1
+                    };
+                    for (r, (src, dst)) in
+                        c.chunks_exact(32).zip(dst.chunks_exact_mut(32)).enumerate()
+                    {
+                        if r >= live {
+                            dst.fill(0);
+                            continue;
+                        }
+                        // SAFETY: `src` and `dst` hold 32 values each;
+                        // unaligned loads and stores.
+                        unsafe {
+                            let v = _mm512_cvtne2ps_pbh(
+                                _mm512_loadu_ps(src.as_ptr().add(16)),
+                                _mm512_loadu_ps(src.as_ptr()),
+                            );
+                            let v = _mm512_maskz_mov_epi16(
+                                mask,
+                                std::mem::transmute::<__m512bh, __m512i>(v),
+                            );
+                            _mm512_storeu_si512(dst.as_mut_ptr().cast(), v);
+                        }
+                    }
+                }
+            }
+        };
+        let mut c = CBlock([0.0; 32 * 32]);
+        // SAFETY: AMX is enabled (the caller's contract).
+        let tiles = unsafe { TileState::new() };
+        for rb in 0..blocks {
+            for jb in (0..n).step_by(NR) {
+                for s0 in (0..steps).step_by(PASS_STEPS) {
+                    // SAFETY: row block `rb < mp / 32`, steps `s0..s0 + ss <=
+                    // kp / 32`: inside `a` (`mp * kp` values); the two panels
+                    // `jb / 16`, `jb / 16 + 1` exist (`np` padded to 32) and
+                    // hold `steps` KiB each; `c` holds 32 rows of 32 values.
+                    unsafe {
+                        let b0 = panels.as_ptr().add((jb / 16) * kp * 16);
+                        block_tiled(
+                            &tiles,
+                            a.as_ptr().add((rb * steps + s0) * 1024).cast(),
+                            b0.add(s0 * 512).cast(),
+                            b0.add(kp * 16 + s0 * 512).cast(),
+                            (steps - s0).min(PASS_STEPS),
+                            c.0.as_mut_ptr(),
+                            s0 > 0,
+                        )
+                    }
+                }
+                finish(rb, jb, &mut c.0);
             }
         }
         drop(tiles);

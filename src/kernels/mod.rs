@@ -23,10 +23,12 @@ mod bf16;
 mod pack;
 #[cfg(test)]
 mod tests;
+mod tiled;
 
 pub use attention::{attention, AttnInput};
 pub use bf16::{bf16_to_f32, f32_to_bf16};
 pub use pack::PackedWeight;
+pub use tiled::{gemm_tiled, gemm_tiled_act, Tiled};
 
 use std::fmt;
 

@@ -294,6 +294,15 @@ impl PackedWeight {
     pub fn path(&self) -> KernelPath {
         self.path
     }
+
+    /// The bf16 panels (`round_up(n, 32) x round_up(k, 32)`, see the module
+    /// docs), when packed for a bf16 path without rounding compensation.
+    pub(crate) fn bf16_panels(&self) -> Option<&[u16]> {
+        match (&self.data, &self.residual) {
+            (Data::Bf16(v), None) => Some(v),
+            _ => None,
+        }
+    }
 }
 
 fn take_f32(data: Data) -> Vec<f32> {

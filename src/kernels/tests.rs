@@ -450,3 +450,85 @@ fn attention_repack_matches_the_scalar_packing() {
         assert_eq!(a, b, "{path}: repack_weight_t");
     }
 }
+
+/// The tiled AMX products against the f64 reference on the bf16-rounded
+/// operands: row counts around the 32-row blocks, inputs below, at and above
+/// one pass of steps (12 x 32), outputs not a multiple of 32, accumulating and
+/// activated stores, and against the row-major AVX512-BF16 product.
+#[test]
+fn tiled_products_match_the_reference() {
+    if !KernelPath::AmxBf16.available() {
+        return;
+    }
+    let mut a = Tiled::new();
+    let mut h = Tiled::new();
+    for (m, k, n) in [
+        (1, 40, 24),
+        (31, 384, 72),
+        (33, 416, 64),
+        (129, 1000, 40),
+        (64, 64, 1536),
+    ] {
+        let seed = (m * k * n) as u64;
+        let x = data(m * k, seed);
+        let w = data(n * k, seed + 1);
+        let b = data(n, seed + 2);
+        let c0 = data(m * n, seed + 3);
+        let packed = PackedWeight::from_weight(&w, n, k, KernelPath::AmxBf16);
+        // Stale contents first: reset must not leave them in the padding.
+        a.reset(m + 7, k + 9);
+        for r in 0..m + 7 {
+            a.put_row(r, &vec![f32::NAN; k + 9]);
+        }
+        a.reset(m, k);
+        for r in 0..m {
+            a.put_row(r, &x[r * k..(r + 1) * k]);
+            assert_eq!(a.row(r), round(&x[r * k..(r + 1) * k]), "put_row rounds");
+        }
+        let (xr, wr) = (round(&x), round(&w));
+        for accumulate in [false, true] {
+            let mut out = c0.clone();
+            gemm_tiled(&a, &packed, Some(&b), &mut out, n, accumulate);
+            let (want, mag) = reference(&xr, k, m, &wr, n, k, 1.0, Some(&b), &c0, n, accumulate);
+            for i in 0..out.len() {
+                let err = (out[i] as f64 - want[i]).abs();
+                assert!(
+                    err <= 2e-6 * mag[i] * (k as f64).sqrt(),
+                    "m {m} k {k} n {n} acc {accumulate}: out[{i}] = {} want {}",
+                    out[i],
+                    want[i]
+                );
+            }
+            if !accumulate {
+                let mut avx = c0.clone();
+                let p2 = PackedWeight::from_weight(&w, n, k, KernelPath::Avx512Bf16);
+                gemm(&x, k, m, &p2, 1.0, Some(&b), &mut avx, n, false);
+                for (o, v) in out.iter().zip(&avx) {
+                    assert!((o - v).abs() <= 1e-5 * (1.0 + v.abs()), "AMX {o} AVX {v}");
+                }
+            }
+        }
+        // Activated, rounded to bf16 in the tile layout.
+        let act = |v: &mut [f32]| v.iter_mut().for_each(|x| *x = x.max(0.0) + 0.25);
+        gemm_tiled_act(&a, &packed, Some(&b), &act, &mut h);
+        assert_eq!((h.rows(), h.cols()), (m, n));
+        let (want, mag) = reference(&xr, k, m, &wr, n, k, 1.0, Some(&b), &c0, n, false);
+        for r in 0..m {
+            let got = h.row(r);
+            for j in 0..n {
+                let v = want[r * n + j].max(0.0) + 0.25;
+                let tol = 4e-3 * v.abs() + 2e-6 * mag[r * n + j] * (k as f64).sqrt();
+                assert!(
+                    (got[j] as f64 - v).abs() <= tol,
+                    "act m {m} k {k} n {n}: ({r}, {j}) = {} want {v}",
+                    got[j]
+                );
+            }
+        }
+        // Padded rows and columns are zero, so `h` can feed the next product.
+        let rp = m.div_ceil(32) * 32;
+        for r in m..rp {
+            assert!(h.row(r).iter().all(|v| *v == 0.0), "padded row {r}");
+        }
+    }
+}

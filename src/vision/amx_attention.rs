@@ -83,7 +83,7 @@ pub fn head(
         let vt = grow(&mut s.vt, keys_p * dh / 2);
         let sc = grow(&mut s.s, 32 * keys_p);
         let pb = grow(&mut s.p, 32 * keys_p);
-        let ob = grow(&mut s.o, rows_p * dh);
+        let ob = grow(&mut s.o, 32 * dh);
         // SAFETY: `supported` checked AVX512-BF16 and AMX (AMX requires them);
         // the buffers have the sizes the packers and the tile loop index.
         unsafe {
@@ -92,18 +92,32 @@ pub fn head(
             pack_kt(k, stride, keys, keys_p, dh, kt);
             pack_vt(v, stride, keys, keys_p, dh, vt);
         }
+        let mut inv = [0.0f32; 32];
         for b0 in (0..rows_p).step_by(32) {
             // SAFETY: as above; `b0 + 32 <= rows_p`.
             unsafe { logits(qb, kt, b0, keys_p, dh, sc) };
-            for (srow, prow) in sc.chunks_exact_mut(keys_p).zip(pb.chunks_exact_mut(keys_p)) {
+            for ((srow, prow), inv) in sc
+                .chunks_exact_mut(keys_p)
+                .zip(pb.chunks_exact_mut(keys_p))
+                .zip(inv.iter_mut())
+            {
                 // SAFETY: AVX512-BF16 present; both rows hold `keys_p >= keys`
                 // values, `keys_p % 16 == 0`.
-                unsafe { softmax_to_bf16(srow, keys, scale, prow) };
+                *inv = unsafe { softmax_to_bf16(srow, keys, scale, prow) };
             }
+            let ob = &mut ob[..32 * dh];
             // SAFETY: as above.
-            unsafe { weighted(pb, vt, keys_p, dh, &mut ob[b0 * dh..(b0 + 32) * dh]) };
+            unsafe { weighted(pb, vt, keys_p, dh, ob) };
+            // The softmax's normalisation, on the 32 x dh output.
+            let live = (rows - b0).min(32);
+            for ((dst, src), inv) in out[b0 * dh..(b0 + live) * dh]
+                .chunks_exact_mut(dh)
+                .zip(ob.chunks_exact(dh))
+                .zip(inv)
+            {
+                dst.iter_mut().zip(src).for_each(|(d, s)| *d = s * inv);
+            }
         }
-        out[..rows * dh].copy_from_slice(&ob[..rows * dh]);
     });
 }
 
@@ -128,7 +142,8 @@ unsafe fn to_bf16(src: &[f32], dst: &mut [u16]) {
 }
 
 /// `exp(x)` for `x <= 0`, 0 below -60: `2^n * p(r)` with `x = n ln 2 + r`,
-/// `|r| <= ln 2 / 2`, `p` the degree-7 Taylor polynomial (relative error < 3e-7).
+/// `|r| <= ln 2 / 2`, `p` the degree-5 Taylor polynomial (relative error
+/// < 2.5e-6, far below the bf16 rounding of the weights it feeds).
 ///
 /// # Safety
 /// AVX-512F available.
@@ -141,28 +156,22 @@ unsafe fn exp_neg(x: __m512) -> __m512 {
     );
     let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693_359_4), x);
     let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(-2.121_944_4e-4), r);
-    let mut p = _mm512_set1_ps(1.0 / 5040.0);
-    for c in [
-        1.0 / 720.0,
-        1.0 / 120.0,
-        1.0 / 24.0,
-        1.0 / 6.0,
-        0.5,
-        1.0,
-        1.0,
-    ] {
+    let mut p = _mm512_set1_ps(1.0 / 120.0);
+    for c in [1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
         p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(c));
     }
     _mm512_maskz_mov_ps(!flush, _mm512_scalef_ps(p, n))
 }
 
-/// `p = bf16(softmax(scale * s[..keys]))`, zero at the padded keys
-/// `keys..s.len()`; `s` is overwritten with the unnormalised weights.
+/// `p = bf16(exp(scale * (s - max s)))` over the real keys, zero at the padded
+/// keys `keys..s.len()`; returns `1 / sum(exp(...))` (fp32 sum of the
+/// unrounded weights), the normalisation that [`head`] applies to the output
+/// rows (`softmax(x) v = (exp v) / sum`).
 ///
 /// # Safety
 /// AVX512F/BW/BF16; `s.len() == p.len()`, a multiple of 16, `>= keys >= 1`.
 #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
-unsafe fn softmax_to_bf16(s: &mut [f32], keys: usize, scale: f32, p: &mut [u16]) {
+unsafe fn softmax_to_bf16(s: &[f32], keys: usize, scale: f32, p: &mut [u16]) -> f32 {
     assert!(s.len() == p.len() && s.len().is_multiple_of(16) && (1..=s.len()).contains(&keys));
     let len = s.len();
     let lanes = |j: usize| -> __mmask16 {
@@ -173,7 +182,7 @@ unsafe fn softmax_to_bf16(s: &mut [f32], keys: usize, scale: f32, p: &mut [u16])
             ((1u32 << n) - 1) as u16
         }
     };
-    let ptr = s.as_mut_ptr();
+    let ptr = s.as_ptr();
     // SAFETY (all blocks): `j + 16 <= len` for every vector; lanes at or past
     // `keys` are masked out of the loads (not read) or set to zero.
     let mut mx = _mm512_set1_ps(f32::NEG_INFINITY);
@@ -190,13 +199,6 @@ unsafe fn softmax_to_bf16(s: &mut [f32], keys: usize, scale: f32, p: &mut [u16])
             let v = _mm512_maskz_loadu_ps(mask, ptr.add(j));
             let e = _mm512_maskz_mov_ps(mask, exp_neg(_mm512_mul_ps(_mm512_sub_ps(v, m), sc)));
             sum = _mm512_add_ps(sum, e);
-            _mm512_storeu_ps(ptr.add(j), e);
-        }
-    }
-    let inv = _mm512_set1_ps(1.0 / _mm512_reduce_add_ps(sum));
-    for j in (0..len).step_by(16) {
-        unsafe {
-            let e = _mm512_mul_ps(_mm512_loadu_ps(ptr.add(j)), inv);
             let h = _mm512_cvtneps_pbh(e);
             _mm256_storeu_si256(
                 p.as_mut_ptr().add(j).cast(),
@@ -204,6 +206,7 @@ unsafe fn softmax_to_bf16(s: &mut [f32], keys: usize, scale: f32, p: &mut [u16])
             );
         }
     }
+    1.0 / _mm512_reduce_add_ps(sum)
 }
 
 /// 16 values of `src` (at most 16 read; `n` valid, the rest zero) as 16 bf16

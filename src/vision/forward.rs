@@ -23,13 +23,20 @@
 //!    ViT's own head kernel (`amx_attention.rs`);
 //! 2. per thread, in sub-blocks of [`SUB`] rows that stay in cache: `x += proj
 //!    attn`, LN2, fc1, GELU, `x += fc2 h`, then the next block's LN1 and q/k/v.
+//!
+//! On AMX the inputs of the block's products are bf16 in the tile layout
+//! ([`kernels::Tiled`]), written once by their producer: LN1 and LN2 round
+//! their rows straight into it, the attention gather too, and fc1's store
+//! applies the bias and GELU to each 32 x 32 block of sums and rounds it into
+//! fc2's tiled input (no fp32 hidden rows). Each product keeps its whole sum
+//! in the tiles (no slices of inputs) and adds the residual in its store.
 
 use rayon::prelude::*;
 
 use super::config::VitConfig;
 use super::weights::{Layout, Tensors};
 use crate::error::Result;
-use crate::kernels::{self, AttnInput, KernelPath, PackedWeight};
+use crate::kernels::{self, AttnInput, KernelPath, PackedWeight, Tiled};
 use crate::model::layers::{gelu_inplace, LayerNorm};
 
 /// Query rows per block of the kernels' attention.
@@ -64,7 +71,13 @@ impl Dense {
         inputs: usize,
     ) -> Dense {
         assert_eq!(weight.len(), outputs * inputs, "weight shape");
-        let count = (inputs / K_SLICE).max(1);
+        // On AMX the blocks' products read tiled activations and keep the
+        // whole sum in the tiles (`kernels::gemm_tiled`): one slice.
+        let count = if kernel == KernelPath::AmxBf16 && tiled_enabled() {
+            1
+        } else {
+            (inputs / K_SLICE).max(1)
+        };
         let width = inputs.div_ceil(count).div_ceil(32) * 32;
         let slices = (0..inputs)
             .step_by(width.max(1))
@@ -80,6 +93,23 @@ impl Dense {
             inputs,
             outputs,
         }
+    }
+
+    /// `out = a W^T + b` (or `out += ...` when `accumulate`) for the rows of
+    /// the tiled bf16 `a` (AMX weights, one slice).
+    fn tiled(&self, a: &Tiled, out: &mut [f32], accumulate: bool) {
+        let [(_, w)] = &self.slices[..] else {
+            panic!("tiled product on a sliced weight");
+        };
+        kernels::gemm_tiled(a, w, Some(&self.b), out, self.outputs, accumulate);
+    }
+
+    /// `out = act(a W^T + b)`, tiled bf16 in and out (AMX weights, one slice).
+    fn tiled_act(&self, a: &Tiled, act: &dyn Fn(&mut [f32]), out: &mut Tiled) {
+        let [(_, w)] = &self.slices[..] else {
+            panic!("tiled product on a sliced weight");
+        };
+        kernels::gemm_tiled_act(a, w, Some(&self.b), act, out);
     }
 
     /// `out = x W^T + b`, or `out += x W^T + b` when `accumulate`, for `rows` rows.
@@ -104,6 +134,17 @@ impl Dense {
     }
 }
 
+#[cfg(test)]
+pub(crate) static TEST_TILED: std::sync::atomic::AtomicBool =
+    std::sync::atomic::AtomicBool::new(true);
+
+fn tiled_enabled() -> bool {
+    #[cfg(test)]
+    return TEST_TILED.load(std::sync::atomic::Ordering::Relaxed);
+    #[cfg(not(test))]
+    true
+}
+
 /// One pre-norm transformer block.
 pub struct Block {
     norm1: LayerNorm,
@@ -116,6 +157,8 @@ pub struct Block {
     /// Second MLP layer with λ2 folded in.
     fc2: Dense,
     heads: usize,
+    /// Products on tiled bf16 activations (the AMX path).
+    tiled: bool,
 }
 
 /// The loaded ViT.
@@ -218,6 +261,7 @@ impl Vit {
                     fc1: Dense::new(kernel, &f1w, f1b, m, d),
                     fc2: Dense::new(kernel, &f2w, f2b, d, m),
                     heads: c.num_heads,
+                    tiled: kernel == KernelPath::AmxBf16 && tiled_enabled(),
                 }
             } else {
                 let pre = format!("blocks.{i}");
@@ -237,6 +281,7 @@ impl Vit {
                     fc1: Dense::new(kernel, &f1w, f1b, m, d),
                     fc2: Dense::new(kernel, &f2w, f2b, d, m),
                     heads: c.num_heads,
+                    tiled: kernel == KernelPath::AmxBf16 && tiled_enabled(),
                 }
             };
             blocks.push(block);
@@ -260,6 +305,11 @@ struct PartScratch {
     ln: Vec<f32>,
     hidden: Vec<f32>,
     patches: Vec<f32>,
+    /// AMX path: one fp32 row, the tiled input of a product and the tiled
+    /// MLP hidden rows.
+    row: Vec<f32>,
+    a: Tiled,
+    h: Tiled,
 }
 
 /// Scratch for one group's forward pass (buffers only grow).
@@ -507,6 +557,11 @@ impl Block {
             let rows = sb.len();
             let xs = &x[sb.start * d..sb.end * d];
             let qs = &mut qkv[sb.start * 3 * d..sb.end * 3 * d];
+            if self.tiled {
+                norm_tiled(&self.norm1, xs, sc);
+                self.qkv.tiled(&sc.a, qs, false);
+                continue;
+            }
             let ln = sized(&mut sc.ln, rows * d);
             self.norm1.forward(xs, ln);
             self.qkv.forward(ln, rows, qs, false);
@@ -529,9 +584,29 @@ impl Block {
         for sb in sub_blocks(x.len() / d) {
             let rows = sb.len();
             let xs = &mut x[sb.start * d..sb.end * d];
+            let dh = d / self.heads;
+            if self.tiled {
+                // Gather the attention rows (heads side by side) into the
+                // tiled bf16 input of the projection.
+                sc.a.reset(rows, d);
+                let row = sized(&mut sc.row, d);
+                for j in 0..rows {
+                    let r = r0 + sb.start + j;
+                    let (si, ti) = (r / t, r % t);
+                    for (h, part) in row.chunks_exact_mut(dh).enumerate() {
+                        let src = ((si * self.heads + h) * tq + ti) * dh;
+                        part.copy_from_slice(&attn[src..src + dh]);
+                    }
+                    sc.a.put_row(j, row);
+                }
+                self.proj.tiled(&sc.a, xs, true);
+                norm_tiled(&self.norm2, xs, sc);
+                self.fc1.tiled_act(&sc.a, &gelu_inplace, &mut sc.h);
+                self.fc2.tiled(&sc.h, xs, true);
+                continue;
+            }
             let ln = sized(&mut sc.ln, rows * d);
             // Gather the sub-block's attention rows (heads side by side).
-            let dh = d / self.heads;
             for (j, row) in ln.chunks_exact_mut(d).enumerate() {
                 let r = r0 + sb.start + j;
                 let (si, ti) = (r / t, r % t);
@@ -547,6 +622,19 @@ impl Block {
             gelu_inplace(h);
             self.fc2.forward(h, rows, xs, true);
         }
+    }
+}
+
+/// `sc.a = bf16(LN(x))` for the rows of `x`, tiled (each row normalised in
+/// fp32 in `sc.row`, then rounded into the tile layout).
+fn norm_tiled(norm: &LayerNorm, x: &[f32], sc: &mut PartScratch) {
+    let d = norm.weight.len();
+    sc.a.reset(x.len() / d, d);
+    let row = sized(&mut sc.row, d);
+    for (j, src) in x.chunks_exact(d).enumerate() {
+        row.copy_from_slice(src);
+        norm.forward_inplace(row);
+        sc.a.put_row(j, row);
     }
 }
 
