@@ -310,13 +310,17 @@ mod imp {
     /// One 32 x 32 fp32 block `c (+)= a b` over `steps` steps, `a` in the tile
     /// layout (per step one 2 KiB block: 32 rows of 64 bytes), `b0`, `b1` one
     /// KiB tile per step, `c` row-major with rows 128 bytes apart; `c` is read
-    /// first when `load`, else the sum starts at zero.
+    /// first when `load`, else the sum starts at zero. The `B` tiles at the
+    /// same steps of `next` (the next block's panels) are prefetched into L1
+    /// as the block runs: tile loads from L2 measured about 1.15x slower per
+    /// encoder than from L1.
     ///
     /// # Safety
     /// A live [`TileState`]; `a` readable for `steps` x 2 KiB (steps 2 KiB
     /// apart), `b0`, `b1` for `steps` KiB; `c` readable and writable for
-    /// 32 x 128 bytes.
+    /// 32 x 128 bytes. (`next` is only prefetched, never dereferenced.)
     #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
     unsafe fn block_tiled(
         _tiles: &TileState,
         a: *const u8,
@@ -325,6 +329,7 @@ mod imp {
         steps: usize,
         c: *mut f32,
         load: bool,
+        next: (*const u8, *const u8),
     ) {
         // SAFETY: the caller's contract: every tile load or store touches 16
         // rows of 64 bytes inside the ranges above.
@@ -354,6 +359,11 @@ mod imp {
             }
             for s in 0..steps {
                 let a0 = a.add(s * 2048);
+                // The next block's `B` tiles of this step, into L1.
+                for l in 0..16 {
+                    _mm_prefetch::<_MM_HINT_T0>(next.0.wrapping_add(s * 1024 + l * 64).cast());
+                    _mm_prefetch::<_MM_HINT_T0>(next.1.wrapping_add(s * 1024 + l * 64).cast());
+                }
                 asm!(
                     "tileloadd tmm4, [{a0} + {sa} * 1]",
                     "tileloadd tmm6, [{b0} + {sa} * 1]",
@@ -506,12 +516,16 @@ mod imp {
         let tiles = unsafe { TileState::new() };
         for rb in 0..blocks {
             for jb in (0..n).step_by(NR) {
+                let jn = if jb + NR < n { jb + NR } else { 0 };
                 for s0 in (0..steps).step_by(PASS_STEPS) {
                     // SAFETY: row block `rb < mp / 32`, steps `s0..s0 + ss <=
                     // kp / 32`: inside `a` (`mp * kp` values); the two panels
                     // `jb / 16`, `jb / 16 + 1` exist (`np` padded to 32) and
                     // hold `steps` KiB each; `c` holds 32 rows of 32 values.
+                    // The prefetch addresses (the next strip's panels) are
+                    // inside `panels` too, and prefetches never fault.
                     unsafe {
+                        let bn = panels.as_ptr().add((jn / 16) * kp * 16 + s0 * 512);
                         let b0 = panels.as_ptr().add((jb / 16) * kp * 16);
                         block_tiled(
                             &tiles,
@@ -521,6 +535,7 @@ mod imp {
                             (steps - s0).min(PASS_STEPS),
                             c.0.as_mut_ptr(),
                             s0 > 0,
+                            (bn.cast(), bn.add(kp * 16).cast()),
                         )
                     }
                 }

@@ -253,18 +253,32 @@ unsafe fn pack_rows(src: &[f32], stride: usize, rows: usize, dh: usize, dst: &mu
 /// AVX512F/BW/BF16; `k` holds `keys` rows; `kt.len() == keys_p * dh / 2`.
 #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
 unsafe fn pack_kt(k: &[f32], stride: usize, keys: usize, keys_p: usize, dh: usize, kt: &mut [u32]) {
+    assert!(dh.is_multiple_of(32) && kt.len() == keys_p * dh / 2 && keys_p >= keys);
     let pairs = dh / 2;
-    let mut row = [0u16; 256];
+    // Lane `l` of a 16-pair vector goes 16 values (one pair row) further.
+    let rows = _mm512_mullo_epi32(
+        _mm512_set_epi32(15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0),
+        _mm512_set1_epi32(16),
+    );
     for j in 0..keys_p {
-        if j < keys {
-            // SAFETY: key row `j` has `dh <= 256` values.
-            unsafe { to_bf16(&k[j * stride..j * stride + dh], &mut row[..dh]) };
-        } else {
-            row[..dh].fill(0);
-        }
         let base = (j / 16) * pairs * 16 + j % 16;
-        for p in 0..pairs {
-            kt[base + p * 16] = row[2 * p] as u32 | (row[2 * p + 1] as u32) << 16;
+        for p0 in (0..pairs).step_by(16) {
+            // SAFETY: key row `j < keys` has `dh` values at `j * stride`, and
+            // `2 p0 + 32 <= dh`; rounded pairwise, 32 bf16 are 16 (even, odd)
+            // pairs in u32 lanes. The scatter writes `kt[base + (p0 + l) * 16]`
+            // for `l < 16`: below `(j / 16 + 1) * pairs * 16 <= kt.len()`.
+            unsafe {
+                let v = if j < keys {
+                    let src = k.as_ptr().add(j * stride + 2 * p0);
+                    std::mem::transmute::<__m512bh, __m512i>(_mm512_cvtne2ps_pbh(
+                        _mm512_loadu_ps(src.add(16)),
+                        _mm512_loadu_ps(src),
+                    ))
+                } else {
+                    _mm512_setzero_si512()
+                };
+                _mm512_i32scatter_epi32::<4>(kt.as_mut_ptr().add(base + p0 * 16).cast(), rows, v);
+            }
         }
     }
 }

@@ -73,7 +73,7 @@ impl Dense {
         assert_eq!(weight.len(), outputs * inputs, "weight shape");
         // On AMX the blocks' products read tiled activations and keep the
         // whole sum in the tiles (`kernels::gemm_tiled`): one slice.
-        let count = if kernel == KernelPath::AmxBf16 && tiled_enabled() {
+        let count = if kernel == KernelPath::AmxBf16 {
             1
         } else {
             (inputs / K_SLICE).max(1)
@@ -132,17 +132,6 @@ impl Dense {
             );
         }
     }
-}
-
-#[cfg(test)]
-pub(crate) static TEST_TILED: std::sync::atomic::AtomicBool =
-    std::sync::atomic::AtomicBool::new(true);
-
-fn tiled_enabled() -> bool {
-    #[cfg(test)]
-    return TEST_TILED.load(std::sync::atomic::Ordering::Relaxed);
-    #[cfg(not(test))]
-    true
 }
 
 /// One pre-norm transformer block.
@@ -261,7 +250,7 @@ impl Vit {
                     fc1: Dense::new(kernel, &f1w, f1b, m, d),
                     fc2: Dense::new(kernel, &f2w, f2b, d, m),
                     heads: c.num_heads,
-                    tiled: kernel == KernelPath::AmxBf16 && tiled_enabled(),
+                    tiled: kernel == KernelPath::AmxBf16,
                 }
             } else {
                 let pre = format!("blocks.{i}");
@@ -281,7 +270,7 @@ impl Vit {
                     fc1: Dense::new(kernel, &f1w, f1b, m, d),
                     fc2: Dense::new(kernel, &f2w, f2b, d, m),
                     heads: c.num_heads,
-                    tiled: kernel == KernelPath::AmxBf16 && tiled_enabled(),
+                    tiled: kernel == KernelPath::AmxBf16,
                 }
             };
             blocks.push(block);
