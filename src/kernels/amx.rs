@@ -19,7 +19,24 @@ pub fn available() -> bool {
 }
 
 #[cfg(target_arch = "x86_64")]
-pub(crate) use imp::{block_32x32, gemm_bf16, gemm_tiled, TileState, TiledStore};
+pub(crate) use imp::{block_32x32, gemm_bf16, gemm_tiled, TileState};
+
+/// Where the tiled AMX product (`imp::gemm_tiled`) writes its result.
+pub(crate) enum TiledStore<'a> {
+    /// `out[i, j] = c + bias (+ out[i, j])`, rows `0..m` of stride `ldc`.
+    F32 {
+        out: &'a mut [f32],
+        ldc: usize,
+        accumulate: bool,
+    },
+    /// `act(c + bias)` rounded to bf16, in the tile layout of
+    /// [`crate::kernels::Tiled`] (`round_up(m, 32)` x `round_up(n, 32)`);
+    /// padded rows and columns are written as zero.
+    Act {
+        out: &'a mut [u16],
+        act: &'a dyn Fn(&mut [f32]),
+    },
+}
 
 #[cfg(not(target_arch = "x86_64"))]
 mod imp {
@@ -39,7 +56,7 @@ pub(crate) use imp::gemm_bf16;
 mod imp {
     use super::super::avx512::{bf16_available, store_row};
     use super::super::pack::{KB, NR};
-    use super::Gemm;
+    use super::{Gemm, TiledStore};
     use std::arch::asm;
     use std::arch::x86_64::*;
 
@@ -138,6 +155,67 @@ mod imp {
         }
     }
 
+    /// Zero the four C tiles `tmm0..3`.
+    ///
+    /// # Safety
+    /// A live [`TileState`].
+    #[inline(always)]
+    unsafe fn c_zero() {
+        // SAFETY: register-only tile instructions on configured tiles.
+        unsafe {
+            asm!(
+                "tilezero tmm0",
+                "tilezero tmm1",
+                "tilezero tmm2",
+                "tilezero tmm3",
+                options(nostack, nomem)
+            )
+        };
+    }
+
+    /// Load (`LOAD`) or store the four C tiles of a 32 x 32 fp32 block at `c`
+    /// (rows `stride` bytes apart): `tmm0` rows 0..16 x columns 0..16, `tmm1`
+    /// columns 16..32, `tmm2`, `tmm3` rows 16..32.
+    ///
+    /// # Safety
+    /// A live [`TileState`]; `c` rows `0..32` readable (and writable when
+    /// storing) for 128 bytes.
+    #[inline(always)]
+    unsafe fn c_tiles<const LOAD: bool>(c: *mut f32, stride: usize) {
+        // SAFETY: the caller's contract: each tile touches 16 rows of 64
+        // bytes inside the block.
+        unsafe {
+            let c1 = c.cast::<u8>().add(16 * stride).cast::<f32>();
+            if LOAD {
+                asm!(
+                    "tileloadd tmm0, [{c0} + {s} * 1]",
+                    "tileloadd tmm1, [{c1} + {s} * 1]",
+                    "tileloadd tmm2, [{c2} + {s} * 1]",
+                    "tileloadd tmm3, [{c3} + {s} * 1]",
+                    c0 = in(reg) c,
+                    c1 = in(reg) c.add(16),
+                    c2 = in(reg) c1,
+                    c3 = in(reg) c1.add(16),
+                    s = in(reg) stride,
+                    options(nostack, readonly)
+                );
+            } else {
+                asm!(
+                    "tilestored [{c0} + {s} * 1], tmm0",
+                    "tilestored [{c1} + {s} * 1], tmm1",
+                    "tilestored [{c2} + {s} * 1], tmm2",
+                    "tilestored [{c3} + {s} * 1], tmm3",
+                    c0 = in(reg) c,
+                    c1 = in(reg) c.add(16),
+                    c2 = in(reg) c1,
+                    c3 = in(reg) c1.add(16),
+                    s = in(reg) stride,
+                    options(nostack)
+                );
+            }
+        }
+    }
+
     /// One 32 x 32 fp32 block `c = a b` on the configured tiles: `a` is 32 rows
     /// of bf16 (`a_stride` bytes apart) read 32 inputs (64 bytes) per step; `b0`
     /// and `b1` are the two 16-column `B` panels, one 1 KiB tile (16 input
@@ -164,13 +242,7 @@ mod imp {
         // bytes inside `a` (rows 0..16, 16..32) or inside one KiB of `b0`,
         // `b1`; the stores write 16 rows of 64 bytes into `c`.
         unsafe {
-            asm!(
-                "tilezero tmm0",
-                "tilezero tmm1",
-                "tilezero tmm2",
-                "tilezero tmm3",
-                options(nostack, nomem)
-            );
+            c_zero();
             let a1 = a.add(16 * a_stride);
             for s in 0..steps {
                 asm!(
@@ -191,19 +263,7 @@ mod imp {
                     options(nostack, readonly)
                 );
             }
-            let c1 = c.cast::<u8>().add(16 * c_stride).cast::<f32>();
-            asm!(
-                "tilestored [{c0} + {s} * 1], tmm0",
-                "tilestored [{c1} + {s} * 1], tmm1",
-                "tilestored [{c2} + {s} * 1], tmm2",
-                "tilestored [{c3} + {s} * 1], tmm3",
-                c0 = in(reg) c,
-                c1 = in(reg) c.add(16),
-                c2 = in(reg) c1,
-                c3 = in(reg) c1.add(16),
-                s = in(reg) c_stride,
-                options(nostack)
-            );
+            c_tiles::<false>(c, c_stride);
         }
     }
 
@@ -290,23 +350,6 @@ mod imp {
     /// ViT-S/B's products in one pass.
     const PASS_STEPS: usize = 48;
 
-    /// Where [`gemm_tiled`] writes its result.
-    pub(crate) enum TiledStore<'a> {
-        /// `out[i, j] = c + bias (+ out[i, j])`, rows `0..m` of stride `ldc`.
-        F32 {
-            out: &'a mut [f32],
-            ldc: usize,
-            accumulate: bool,
-        },
-        /// `act(c + bias)` rounded to bf16, in the tile layout of
-        /// [`crate::kernels::Tiled`] (`round_up(m, 32)` x `round_up(n, 32)`);
-        /// padded rows and columns are written as zero.
-        Act {
-            out: &'a mut [u16],
-            act: &'a dyn Fn(&mut [f32]),
-        },
-    }
-
     /// One 32 x 32 fp32 block `c (+)= a b` over `steps` steps, `a` in the tile
     /// layout (per step one 2 KiB block: 32 rows of 64 bytes), `b0`, `b1` one
     /// KiB tile per step, `c` row-major with rows 128 bytes apart; `c` is read
@@ -334,28 +377,10 @@ mod imp {
         // SAFETY: the caller's contract: every tile load or store touches 16
         // rows of 64 bytes inside the ranges above.
         unsafe {
-            let c1 = c.cast::<u8>().add(16 * 128).cast::<f32>();
             if load {
-                asm!(
-                    "tileloadd tmm0, [{c0} + {s} * 1]",
-                    "tileloadd tmm1, [{c1} + {s} * 1]",
-                    "tileloadd tmm2, [{c2} + {s} * 1]",
-                    "tileloadd tmm3, [{c3} + {s} * 1]",
-                    c0 = in(reg) c,
-                    c1 = in(reg) c.add(16),
-                    c2 = in(reg) c1,
-                    c3 = in(reg) c1.add(16),
-                    s = in(reg) 128usize,
-                    options(nostack, readonly)
-                );
+                c_tiles::<true>(c, 128);
             } else {
-                asm!(
-                    "tilezero tmm0",
-                    "tilezero tmm1",
-                    "tilezero tmm2",
-                    "tilezero tmm3",
-                    options(nostack, nomem)
-                );
+                c_zero();
             }
             for s in 0..steps {
                 let a0 = a.add(s * 2048);
@@ -381,18 +406,7 @@ mod imp {
                     options(nostack, readonly)
                 );
             }
-            asm!(
-                "tilestored [{c0} + {s} * 1], tmm0",
-                "tilestored [{c1} + {s} * 1], tmm1",
-                "tilestored [{c2} + {s} * 1], tmm2",
-                "tilestored [{c3} + {s} * 1], tmm3",
-                c0 = in(reg) c,
-                c1 = in(reg) c.add(16),
-                c2 = in(reg) c1,
-                c3 = in(reg) c1.add(16),
-                s = in(reg) 128usize,
-                options(nostack)
-            );
+            c_tiles::<false>(c, 128);
         }
     }
 

@@ -157,31 +157,18 @@ pub fn gemm_tiled(
     if m == 0 || n == 0 {
         return;
     }
-    let panels = panels(a, w, bias);
     assert!(ldc >= n, "gemm_tiled: ldc {ldc} < outputs {n}");
     assert!(out.len() >= (m - 1) * ldc + n, "gemm_tiled: out too short");
-    #[cfg(target_arch = "x86_64")]
-    // SAFETY: AMX enabled (asserted in `panels`, which implies AVX512-BF16);
-    // `a` holds `round_up(m, 32) x round_up(k, 32)` values (its layout), the
-    // panels `round_up(n, 32) x round_up(k, 32)`; `out` and `bias` checked.
-    unsafe {
-        amx::gemm_tiled(
-            panels,
-            &a.data,
-            round_up(m, 32),
-            round_up(a.cols, 32),
-            m,
-            n,
-            bias,
-            amx::TiledStore::F32 {
-                out,
-                ldc,
-                accumulate,
-            },
-        )
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    unreachable!("AMX is x86-64 only ({panels:p}, {out:p}, {accumulate})");
+    run(
+        a,
+        w,
+        bias,
+        Store::F32 {
+            out,
+            ldc,
+            accumulate,
+        },
+    );
 }
 
 /// `out = act(a W^T + bias)` rounded to bf16 in the tile layout (`out` is
@@ -201,25 +188,43 @@ pub fn gemm_tiled_act(
     if m == 0 || n == 0 {
         return;
     }
+    run(
+        a,
+        w,
+        bias,
+        Store::Act {
+            out: &mut out.data,
+            act,
+        },
+    );
+}
+
+use amx::TiledStore as Store;
+
+/// The checked product of `a` and `w` into `store` (whose output the caller
+/// checked against `a.rows()` and `w.outputs()`, an `Act` output reset).
+fn run(a: &Tiled, w: &PackedWeight, bias: Option<&[f32]>, store: Store<'_>) {
     let panels = panels(a, w, bias);
     #[cfg(target_arch = "x86_64")]
-    // SAFETY: as in `gemm_tiled`; `out` was reset to `round_up(m, 32) x
-    // round_up(n, 32)` values.
+    // SAFETY: AMX enabled (asserted in `panels`, which implies AVX512-BF16);
+    // `a` holds `round_up(m, 32) x round_up(k, 32)` values (its layout), the
+    // panels `round_up(n, 32) x round_up(k, 32)`; the output and `bias` were
+    // checked by the callers and `panels`.
     unsafe {
         amx::gemm_tiled(
             panels,
             &a.data,
-            round_up(m, 32),
+            round_up(a.rows, 32),
             round_up(a.cols, 32),
-            m,
-            n,
+            a.rows,
+            w.outputs(),
             bias,
-            amx::TiledStore::Act {
-                out: &mut out.data,
-                act,
-            },
+            store,
         )
     }
     #[cfg(not(target_arch = "x86_64"))]
-    unreachable!("AMX is x86-64 only ({panels:p}, {act:p})");
+    {
+        let _ = (panels, store);
+        unreachable!("AMX is x86-64 only");
+    }
 }
