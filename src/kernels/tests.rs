@@ -482,8 +482,16 @@ fn tiled_products_match_the_reference() {
         }
         a.reset(m, k);
         for r in 0..m {
-            a.put_row(r, &x[r * k..(r + 1) * k]);
-            assert_eq!(a.row(r), round(&x[r * k..(r + 1) * k]), "put_row rounds");
+            let row = &x[r * k..(r + 1) * k];
+            if r % 2 == 0 {
+                a.put_row(r, row);
+            } else {
+                // In pieces of whole blocks, the last one ending the row.
+                let cut = (k / 2) / 32 * 32;
+                a.put(r, cut, &row[cut..]);
+                a.put(r, 0, &row[..cut]);
+            }
+            assert_eq!(a.row(r), round(row), "put_row rounds");
         }
         let (xr, wr) = (round(&x), round(&w));
         for accumulate in [false, true] {

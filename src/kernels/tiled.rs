@@ -56,19 +56,37 @@ impl Tiled {
     /// Round `src` (`cols` values) to bf16 into row `r`, zero in the padded
     /// columns. Panics when `r >= rows` or `src.len() != cols`.
     pub fn put_row(&mut self, r: usize, src: &[f32]) {
-        assert!(r < self.rows, "put_row: row {r} of {}", self.rows);
         assert_eq!(src.len(), self.cols, "put_row: row length");
+        self.put(r, 0, src);
+    }
+
+    /// Round `src` to bf16 into row `r` at columns `col0 .. col0 + src.len()`.
+    /// `col0` is a multiple of 32, and the piece ends at a multiple of 32 or
+    /// at the row's end (the padded columns of its last block are zeroed).
+    /// Panics otherwise, or when `r >= rows`.
+    pub fn put(&mut self, r: usize, col0: usize, src: &[f32]) {
+        let end = col0 + src.len();
+        assert!(r < self.rows, "put: row {r} of {}", self.rows);
+        assert!(
+            col0.is_multiple_of(32)
+                && end <= self.cols
+                && (end.is_multiple_of(32) || end == self.cols),
+            "put: columns {col0}..{end} of {}",
+            self.cols
+        );
         let blocks = round_up(self.cols, 32) / 32;
-        let base = (r / 32) * blocks * 1024 + (r % 32) * 32;
+        let base = (r / 32) * blocks * 1024 + (r % 32) * 32 + (col0 / 32) * 1024;
+        let pieces = src.len().div_ceil(32);
         #[cfg(target_arch = "x86_64")]
         if super::avx512::bf16_available() {
-            // SAFETY: AVX512F/BW/BF16 present (checked); `base + (blocks - 1)
-            // * 1024 + 32 <= data.len()` for the row block of `r < rows`
-            // (the buffer holds `round_up(rows, 32) * cols_p` values).
-            unsafe { put_row_avx512(src, self.data.as_mut_ptr().add(base), blocks) };
+            // SAFETY: AVX512F/BW/BF16 present (checked); the pieces are the
+            // column blocks `col0 / 32 .. col0 / 32 + pieces <= blocks` of row
+            // `r < rows`, inside the buffer (`round_up(rows, 32) * cols_p`
+            // values).
+            unsafe { put_row_avx512(src, self.data.as_mut_ptr().add(base), pieces) };
             return;
         }
-        for b in 0..blocks {
+        for b in 0..pieces {
             let dst = &mut self.data[base + b * 1024..base + b * 1024 + 32];
             for (i, d) in dst.iter_mut().enumerate() {
                 *d = src.get(b * 32 + i).map_or(0, |v| super::f32_to_bf16(*v));

@@ -582,9 +582,19 @@ impl Block {
                 for j in 0..rows {
                     let r = r0 + sb.start + j;
                     let (si, ti) = (r / t, r % t);
-                    for (h, part) in row.chunks_exact_mut(dh).enumerate() {
+                    let head = |h: usize| {
                         let src = ((si * self.heads + h) * tq + ti) * dh;
-                        part.copy_from_slice(&attn[src..src + dh]);
+                        &attn[src..src + dh]
+                    };
+                    if dh.is_multiple_of(32) {
+                        // Each head fills whole 32-column blocks.
+                        for h in 0..self.heads {
+                            sc.a.put(j, h * dh, head(h));
+                        }
+                        continue;
+                    }
+                    for (h, part) in row.chunks_exact_mut(dh).enumerate() {
+                        part.copy_from_slice(head(h));
                     }
                     sc.a.put_row(j, row);
                 }
