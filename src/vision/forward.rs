@@ -45,11 +45,14 @@ const QUERY_BLOCK: usize = 64;
 /// Rows per sub-block of the row-local pass (its MLP hidden rows stay in L2).
 const SUB: usize = 128;
 
-/// Inputs per packed slice of a weight: every product runs as accumulating
-/// products over slices of about this width, so that the weight panel of a
-/// slice (32 columns) stays in L1 across the row blocks. Measured on ViT-S
-/// shapes (`examples/vit_slices.rs`, 128 rows): AMX 1.2-1.4x faster than
-/// unsliced at 192 inputs, fp32 AVX-512 1.0-1.05x.
+/// Inputs per packed slice of a weight on the row-major paths (fp32,
+/// AVX512-BF16): every product runs as accumulating products over slices of
+/// about this width, so that the weight panel of a slice (32 columns) stays in
+/// L1 across the row blocks. Measured on ViT-S shapes
+/// (`examples/vit_slices.rs`, 128 rows): fp32 AVX-512 1.0-1.05x faster than
+/// unsliced (the row-major AMX kernel 1.2-1.4x; the encoder's AMX path reads
+/// tiled activations and keeps whole sums in the tiles instead, 1.1-1.15x
+/// faster than sliced over the encoder, single thread, batch 8).
 const K_SLICE: usize = 192;
 
 /// `y = x W^T + b` with `W` packed for one kernel path, in slices of inputs.
