@@ -319,8 +319,11 @@ def test_safety_properties_in_both_modes(mode: str, closed_up: bool, step: float
             else:
                 assert abs(cmd - g) <= step * (1 + 1e-12)  # one step from the gripper
         if ctl.state == "fault" and ctl.reason == "closed_without_target":
+            # the command reached closed, or the measured position did: the measured
+            # mode holds that position, the command mode its last command (no move)
             assert ctl.held_position == closed or (
-                mode == "measured" and g is not None and sign * (g - closed) >= 0)
+                g is not None and sign * (g - closed) >= 0
+                and (mode == "measured" or ctl.held_position == cmd == previous))
         previous = cmd
     if ctl.state == "holding":
         assert ctl.reason in ("target_reached",)
