@@ -59,6 +59,16 @@ def _position_embedding(rows: int, cols: int, dim: int) -> NDArray[np.float32]:
     return emb.astype(np.float32)
 
 
+def _image_batch(images: Any) -> tuple[NDArray[Any], bool]:
+    """``images`` as a (B, H, W, 3) array, and whether it was a single (H, W, 3) image."""
+    arr = np.asarray(images)
+    single = arr.ndim == 3
+    if single:
+        arr = arr[None]
+    if arr.ndim != 4 or arr.shape[-1] != 3:
+        raise ValueError(f"images: expected (H, W, 3) or (B, H, W, 3), found {arr.shape}")
+    return arr, single
+
 class PatchEncoder:
     """Frozen random patch projection producing DINOv2-shaped (N, 384) tokens.
 
@@ -96,12 +106,7 @@ class PatchEncoder:
         Returns:
             (N, 384) tokens for one image, (B, N, 384) for a batch, float32.
         """
-        arr = np.asarray(images)
-        single = arr.ndim == 3
-        if single:
-            arr = arr[None]
-        if arr.ndim != 4 or arr.shape[-1] != 3:
-            raise ValueError(f"images: expected (H, W, 3) or (B, H, W, 3), found {arr.shape}")
+        arr, single = _image_batch(images)
         b, h, w, _ = arr.shape
         p = self.patch
         rows, cols = h // p, w // p
@@ -149,12 +154,7 @@ class ModelEncoder:
 
     def __call__(self, images: Any, *, batch: int = 256) -> NDArray[np.float32]:
         """Patch tokens of one image (N, D) or a batch (B, N, D)."""
-        arr = np.asarray(images)
-        single = arr.ndim == 3
-        if single:
-            arr = arr[None]
-        if arr.ndim != 4 or arr.shape[-1] != 3:
-            raise ValueError(f"images: expected (H, W, 3) or (B, H, W, 3), found {arr.shape}")
+        arr, single = _image_batch(images)
         s = self.image_size
         out = [
             np.asarray(self.encoder.encode(arr[i : i + batch], shortest_edge=s, crop_size=s), np.float32)

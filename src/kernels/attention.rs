@@ -190,14 +190,20 @@ pub fn softmax_rows(x: &mut [f32], width: usize) {
 }
 
 #[cfg(target_arch = "x86_64")]
+pub(crate) use simd::exp_neg;
+
+#[cfg(target_arch = "x86_64")]
 mod simd {
     use std::arch::x86_64::*;
 
     /// `exp(x)` for `x <= 0` (inputs below -60 give 0): `2^n * p(r)` with
-    /// `x = n ln 2 + r`, `|r| <= ln 2 / 2`, `p` the degree-7 Taylor polynomial
-    /// (relative error < 3e-7).
+    /// `x = n ln 2 + r`, `|r| <= ln 2 / 2`, `p` the Taylor polynomial of degree
+    /// `DEGREE` (relative error < 3e-7 at degree 7, < 2.5e-6 at degree 5).
+    ///
+    /// # Safety
+    /// AVX-512F available.
     #[inline(always)]
-    unsafe fn exp_neg(x: __m512) -> __m512 {
+    pub(crate) unsafe fn exp_neg<const DEGREE: usize>(x: __m512) -> __m512 {
         let flush = _mm512_cmp_ps_mask(x, _mm512_set1_ps(-60.0), _CMP_LT_OQ);
         let n = _mm512_roundscale_ps(
             _mm512_mul_ps(x, _mm512_set1_ps(std::f32::consts::LOG2_E)),
@@ -205,19 +211,23 @@ mod simd {
         );
         let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693_359_4), x);
         let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(-2.121_944_4e-4), r);
-        let mut p = _mm512_set1_ps(1.0 / 5040.0);
-        for c in [
-            1.0 / 720.0,
-            1.0 / 120.0,
-            1.0 / 24.0,
-            1.0 / 6.0,
-            0.5,
-            1.0,
-            1.0,
-        ] {
-            p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(c));
+        // Horner from 1/DEGREE! down to 1/0!.
+        let mut p = _mm512_set1_ps(inverse_factorial(DEGREE));
+        for k in (0..DEGREE).rev() {
+            p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(inverse_factorial(k)));
         }
         _mm512_maskz_mov_ps(!flush, _mm512_scalef_ps(p, n))
+    }
+
+    /// `1 / k!` in f32.
+    const fn inverse_factorial(k: usize) -> f32 {
+        let mut f = 1.0f64;
+        let mut i = 2;
+        while i <= k {
+            f *= i as f64;
+            i += 1;
+        }
+        (1.0 / f) as f32
     }
 
     /// Softmax of `row` (its exponentials left in `row`), written to `dst` in
@@ -301,14 +311,14 @@ mod simd {
         let mut sum = _mm512_setzero_ps();
         for i in (0..full).step_by(16) {
             unsafe {
-                let e = exp_neg(_mm512_sub_ps(_mm512_loadu_ps(p.add(i)), m));
+                let e = exp_neg::<7>(_mm512_sub_ps(_mm512_loadu_ps(p.add(i)), m));
                 sum = _mm512_add_ps(sum, e);
                 _mm512_storeu_ps(p.add(i), e);
             }
         }
         if tail > 0 {
             unsafe {
-                let e = exp_neg(_mm512_sub_ps(_mm512_maskz_loadu_ps(tmask, p.add(full)), m));
+                let e = exp_neg::<7>(_mm512_sub_ps(_mm512_maskz_loadu_ps(tmask, p.add(full)), m));
                 let e = _mm512_maskz_mov_ps(tmask, e);
                 sum = _mm512_add_ps(sum, e);
                 _mm512_mask_storeu_ps(p.add(full), tmask, e);

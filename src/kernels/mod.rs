@@ -25,6 +25,8 @@ mod pack;
 mod tests;
 mod tiled;
 
+#[cfg(target_arch = "x86_64")]
+pub(crate) use attention::exp_neg;
 pub use attention::{attention, AttnInput};
 pub use bf16::{bf16_to_f32, f32_to_bf16};
 pub use pack::PackedWeight;

@@ -16,7 +16,7 @@ use std::arch::x86_64::*;
 use std::cell::RefCell;
 
 use crate::kernels::amx::{block_32x32, TileState};
-use crate::kernels::KernelPath;
+use crate::kernels::{exp_neg, KernelPath};
 
 /// Whether [`head`] can run: AMX granted to this process, and a head width that
 /// is a multiple of 32 (two 16-wide tile panels, 32-input tile steps).
@@ -141,29 +141,8 @@ unsafe fn to_bf16(src: &[f32], dst: &mut [u16]) {
     }
 }
 
-/// `exp(x)` for `x <= 0`, 0 below -60: `2^n * p(r)` with `x = n ln 2 + r`,
-/// `|r| <= ln 2 / 2`, `p` the degree-5 Taylor polynomial (relative error
-/// < 2.5e-6, far below the bf16 rounding of the weights it feeds).
-///
-/// # Safety
-/// AVX-512F available.
-#[inline(always)]
-unsafe fn exp_neg(x: __m512) -> __m512 {
-    let flush = _mm512_cmp_ps_mask(x, _mm512_set1_ps(-60.0), _CMP_LT_OQ);
-    let n = _mm512_roundscale_ps(
-        _mm512_mul_ps(x, _mm512_set1_ps(std::f32::consts::LOG2_E)),
-        _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC,
-    );
-    let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693_359_4), x);
-    let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(-2.121_944_4e-4), r);
-    let mut p = _mm512_set1_ps(1.0 / 120.0);
-    for c in [1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
-        p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(c));
-    }
-    _mm512_maskz_mov_ps(!flush, _mm512_scalef_ps(p, n))
-}
-
-/// `p = bf16(exp(scale * (s - max s)))` over the real keys, zero at the padded
+/// `p = bf16(exp(scale * (s - max s)))` (the degree-5 [`exp_neg`]: its < 2.5e-6
+/// error is far below the bf16 rounding of the weights it feeds) over the real keys, zero at the padded
 /// keys `keys..s.len()`; returns `1 / sum(exp(...))` (fp32 sum of the
 /// unrounded weights), the normalisation that [`head`] applies to the output
 /// rows (`softmax(x) v = (exp v) / sum`).
@@ -197,7 +176,7 @@ unsafe fn softmax_to_bf16(s: &[f32], keys: usize, scale: f32, p: &mut [u16]) -> 
         let mask = lanes(j);
         unsafe {
             let v = _mm512_maskz_loadu_ps(mask, ptr.add(j));
-            let e = _mm512_maskz_mov_ps(mask, exp_neg(_mm512_mul_ps(_mm512_sub_ps(v, m), sc)));
+            let e = _mm512_maskz_mov_ps(mask, exp_neg::<5>(_mm512_mul_ps(_mm512_sub_ps(v, m), sc)));
             sum = _mm512_add_ps(sum, e);
             let h = _mm512_cvtneps_pbh(e);
             _mm256_storeu_si256(
