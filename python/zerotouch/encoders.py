@@ -69,6 +69,7 @@ def _image_batch(images: Any) -> tuple[NDArray[Any], bool]:
         raise ValueError(f"images: expected (H, W, 3) or (B, H, W, 3), found {arr.shape}")
     return arr, single
 
+
 class PatchEncoder:
     """Frozen random patch projection producing DINOv2-shaped (N, 384) tokens.
 

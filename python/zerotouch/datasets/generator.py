@@ -712,7 +712,7 @@ def generate_dataset(
             episodes = [("__meta__", "")] + ([("__firm_meta__", _FIRM)] if "__firm_meta__" in z.files else [])
             for meta_key, prefix in episodes:
                 meta = json.loads(bytes(z[meta_key]).decode())
-                frames = {name[len(prefix):]: z[name] for name in z.files if not name.startswith("__") and name.startswith(prefix) and (prefix or not name.startswith(_FIRM))}
+                frames = {name[len(prefix):]: z[name] for name in z.files if not name.startswith("__") and name.startswith(_FIRM) == bool(prefix)}
                 e = writer.add_episode(frames, task=f"grasp the {meta['appearance']} and lift it 5 cm", meta=meta)
                 r = ranges.setdefault(s.split, [e, e + 1])
                 r[1] = e + 1
