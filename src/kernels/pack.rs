@@ -179,51 +179,36 @@ impl PackedWeight {
         v
     }
 
-    /// bf16 packing from `W` rows (`n` rows of `k`, stride `ld`): each row is
-    /// converted at once (vector rounding), then its input pairs are placed.
+    /// bf16 packing from `W` rows (`n` rows of `k`, stride `ld`): 16 rows x 32
+    /// inputs at a time, transposed in registers
+    /// ([`bf16::pack_rows_avx512`]).
     fn build_bf16_w(&mut self, w: &[f32], n: usize, k: usize, ld: usize) {
         let (kp, np) = (round_up(k, KB), round_up(n, NR));
         let mut v = self.bf16_buffer(k, n, np * kp);
-        ROW_BF16.with(|row| {
-            let mut row = row.borrow_mut();
-            row.clear();
-            row.resize(kp, 0);
-            for j in 0..n {
-                bf16::convert_row(&w[j * ld..j * ld + k], &mut row[..kp]);
-                let base = (j / 16) * kp * 16 + (j % 16) * 2;
-                for (q, pair) in row.chunks_exact(2).enumerate() {
-                    v[base + q * 32] = pair[0];
-                    v[base + q * 32 + 1] = pair[1];
-                }
-            }
-        });
+        vector_packing();
+        // SAFETY: AVX-512F/BW/BF16 available (asserted by `vector_packing`);
+        // `kp = round_up(k, 32)`, `repack_weight` checked `w` against `n`,
+        // `k`, `ld`, and `v` holds `np * kp` values.
+        #[cfg(target_arch = "x86_64")]
+        unsafe {
+            bf16::pack_rows_avx512(w, n, k, ld, kp, &mut v)
+        };
         self.data = Data::Bf16(v);
     }
 
     /// bf16 packing from `W^T` rows (`k` rows of `n`, stride `ld`): two rows
-    /// (an input pair) are converted at once and interleaved.
+    /// (an input pair) are rounded and interleaved 16 outputs at a time
+    /// ([`bf16::pack_cols_avx512`]).
     fn build_bf16_t(&mut self, wt: &[f32], k: usize, n: usize, ld: usize) {
         let (kp, np) = (round_up(k, KB), round_up(n, NR));
         let mut v = self.bf16_buffer(k, n, np * kp);
-        ROW_BF16.with(|row| {
-            let mut row = row.borrow_mut();
-            row.clear();
-            row.resize(2 * np, 0);
-            let (a, b) = row.split_at_mut(np);
-            for p in (0..k).step_by(2) {
-                bf16::convert_row(&wt[p * ld..p * ld + n], a);
-                if p + 1 < k {
-                    bf16::convert_row(&wt[(p + 1) * ld..(p + 1) * ld + n], b);
-                } else {
-                    b.fill(0);
-                }
-                for j in 0..n {
-                    let at = (j / 16) * kp * 16 + (p / 2) * 32 + (j % 16) * 2;
-                    v[at] = a[j];
-                    v[at + 1] = b[j];
-                }
-            }
-        });
+        vector_packing();
+        // SAFETY: as in `build_bf16_w`, with `repack_weight_t` having checked
+        // `wt` against `k`, `n`, `ld`.
+        #[cfg(target_arch = "x86_64")]
+        unsafe {
+            bf16::pack_cols_avx512(wt, k, n, ld, kp, &mut v)
+        };
         self.data = Data::Bf16(v);
     }
 
@@ -305,6 +290,15 @@ impl PackedWeight {
     }
 }
 
+/// The vector packing needs AVX-512F/BW/BF16, which every bf16 path's CPU has
+/// (AMX CPUs included): checked, not assumed.
+fn vector_packing() {
+    assert!(
+        avx512::bf16_available(),
+        "bf16 packing needs AVX-512F/BW/BF16 on this CPU"
+    );
+}
+
 fn take_f32(data: Data) -> Vec<f32> {
     match data {
         Data::WeightT(v) | Data::F32(v) => v,
@@ -315,8 +309,6 @@ fn take_f32(data: Data) -> Vec<f32> {
 thread_local! {
     /// The bf16 copy of the activations of the current product.
     static A_BF16: RefCell<Vec<u16>> = const { RefCell::new(Vec::new()) };
-    /// One converted row (packing).
-    static ROW_BF16: RefCell<Vec<u16>> = const { RefCell::new(Vec::new()) };
     /// Rounding compensation: the rows' column sums, their mean in bf16 and the
     /// corrected bias.
     static COMPENSATION: RefCell<(Vec<f32>, Vec<u16>, Vec<f32>)> =

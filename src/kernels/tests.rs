@@ -417,37 +417,56 @@ fn compensated_bf16_products_fix_the_mean_and_the_last_row() {
 
 #[test]
 fn attention_repack_matches_the_scalar_packing() {
-    // The vectorised K/V packing of the bf16 paths against `from_weight` (the
-    // scalar packing), through products with the same rows.
+    // The vectorised K/V packing of the bf16 paths (16 x 16 register
+    // transposes, pair interleaving) against `from_weight`'s scalar packing:
+    // the same panels, bit for bit, and the same products. Shapes cover row
+    // and input tails around the 16-row and 32-input blocks.
     for path in paths().into_iter().filter(|p| p.is_bf16()) {
-        let (rows, cols, ld) = (37, 19, 23);
-        let src = data(rows * ld, 31);
-        let dense: Vec<f32> = (0..rows)
-            .flat_map(|r| src[r * ld..r * ld + cols].to_vec())
-            .collect();
-        let mut w = PackedWeight::empty(path);
-        w.repack_weight(&src, rows, cols, ld); // W: rows outputs x cols inputs
-        let want = PackedWeight::from_weight(&dense, rows, cols, path);
-        let x = data(5 * cols, 32);
-        let (mut a, mut b) = (vec![0.0; 5 * rows], vec![0.0; 5 * rows]);
-        gemm(&x, cols, 5, &w, 1.0, None, &mut a, rows, false);
-        gemm(&x, cols, 5, &want, 1.0, None, &mut b, rows, false);
-        assert_eq!(a, b, "{path}: repack_weight");
-        // W^T: rows inputs x cols outputs.
-        let mut wt = PackedWeight::empty(path);
-        wt.repack_weight_t(&src, rows, cols, ld);
-        let mut tr = vec![0.0; cols * rows];
-        for r in 0..rows {
-            for c in 0..cols {
-                tr[c * rows + r] = dense[r * cols + c];
+        for (rows, cols, ld) in [
+            (37, 19, 23),
+            (33, 64, 70),
+            (16, 32, 32),
+            (5, 100, 101),
+            (1, 1, 1),
+        ] {
+            let src = data(rows * ld, 31);
+            let dense: Vec<f32> = (0..rows)
+                .flat_map(|r| src[r * ld..r * ld + cols].to_vec())
+                .collect();
+            let mut w = PackedWeight::empty(path);
+            w.repack_weight(&src, rows, cols, ld); // W: rows outputs x cols inputs
+            let want = PackedWeight::from_weight(&dense, rows, cols, path);
+            assert_eq!(
+                w.bf16_panels(),
+                want.bf16_panels(),
+                "{path} {rows}x{cols}: W panels"
+            );
+            let x = data(5 * cols, 32);
+            let (mut a, mut b) = (vec![0.0; 5 * rows], vec![0.0; 5 * rows]);
+            gemm(&x, cols, 5, &w, 1.0, None, &mut a, rows, false);
+            gemm(&x, cols, 5, &want, 1.0, None, &mut b, rows, false);
+            assert_eq!(a, b, "{path}: repack_weight");
+            // W^T: rows inputs x cols outputs.
+            let mut wt = PackedWeight::empty(path);
+            wt.repack_weight_t(&src, rows, cols, ld);
+            let mut tr = vec![0.0; cols * rows];
+            for r in 0..rows {
+                for c in 0..cols {
+                    tr[c * rows + r] = dense[r * cols + c];
+                }
             }
+            let want_t = PackedWeight::from_weight(&tr, cols, rows, path);
+            assert_eq!(
+                wt.bf16_panels(),
+                want_t.bf16_panels(),
+                "{path} {rows}x{cols}: W^T panels"
+            );
+            let x = data(5 * rows, 33);
+            let (mut a, mut b) = (vec![0.0; 5 * cols], vec![0.0; 5 * cols]);
+            gemm(&x, rows, 5, &wt, 1.0, None, &mut a, cols, false);
+            gemm(&x, rows, 5, &want_t, 1.0, None, &mut b, cols, false);
+            assert_eq!(a, b, "{path}: repack_weight_t");
         }
-        let want_t = PackedWeight::from_weight(&tr, cols, rows, path);
-        let x = data(5 * rows, 33);
-        let (mut a, mut b) = (vec![0.0; 5 * cols], vec![0.0; 5 * cols]);
-        gemm(&x, rows, 5, &wt, 1.0, None, &mut a, cols, false);
-        gemm(&x, rows, 5, &want_t, 1.0, None, &mut b, cols, false);
-        assert_eq!(a, b, "{path}: repack_weight_t");
     }
 }
 
