@@ -27,9 +27,11 @@ struct Scratch {
     keys: PackedWeight,
     values: PackedWeight,
     scores: Vec<f32>,
-    /// bf16 paths: the block's attention weights in bf16, ready for the
-    /// product with the values (softmax writes them directly).
+    /// bf16 paths: the block's unnormalised attention weights in bf16, ready
+    /// for the product with the values (the exponentials are written
+    /// directly), and `1 / sum` per row, applied to the product's rows.
     probs: Vec<u16>,
+    inv: Vec<f32>,
 }
 
 thread_local! {
@@ -84,6 +86,7 @@ pub fn attention(
                 values: PackedWeight::empty(path),
                 scores: Vec::new(),
                 probs: Vec::new(),
+                inv: Vec::new(),
             });
         }
         let s = s.as_mut().expect("scratch just set");
@@ -91,6 +94,7 @@ pub fn attention(
         if s.scores.len() < block * keys {
             s.scores.resize(block * keys, 0.0);
         }
+        s.inv.resize(block, 0.0);
         for h in 0..heads {
             let c = h * dh;
             // logits = q_h k_h^T: k_h is a weight `keys x dh`;
@@ -120,7 +124,8 @@ pub fn attention(
                         s.probs.resize(mp * kp, 0);
                     }
                     let probs = &mut s.probs[..mp * kp];
-                    softmax_rows_bf16(scores, keys, probs, kp);
+                    let inv = &mut s.inv[..br];
+                    exp_rows_bf16(scores, keys, probs, kp, inv);
                     probs[br * kp..].fill(0);
                     let g = Gemm {
                         x: &[],
@@ -133,6 +138,10 @@ pub fn attention(
                     };
                     assert!(out_h.len() >= (br - 1) * dim + dh);
                     run_bf16_rows(&s.values, probs, g, out_h);
+                    // The weights were not normalised: scale each output row.
+                    for (row, inv) in out_h.chunks_mut(dim).zip(&*inv) {
+                        row[..dh].iter_mut().for_each(|o| *o *= inv);
+                    }
                     continue;
                 }
                 softmax_rows(scores, keys);
@@ -148,15 +157,16 @@ pub fn attention(
     });
 }
 
-/// Softmax of each `width`-long row of `x` (left holding the exponentials),
-/// written in bf16 to the `kp`-wide rows of `dst` (zero padded).
-fn softmax_rows_bf16(x: &mut [f32], width: usize, dst: &mut [u16], kp: usize) {
+/// The unnormalised softmax of each `width`-long row of `x`: `exp(x - max)`
+/// written in bf16 to the `kp`-wide rows of `dst` (zero padded), and `1 / sum`
+/// of each row's exponentials (in fp32, before rounding) to `inv`.
+fn exp_rows_bf16(x: &[f32], width: usize, dst: &mut [u16], kp: usize, inv: &mut [f32]) {
     assert!(fused_available() && kp >= width);
     #[cfg(target_arch = "x86_64")]
-    for (row, d) in x.chunks_exact_mut(width).zip(dst.chunks_exact_mut(kp)) {
+    for ((row, d), inv) in x.chunks_exact(width).zip(dst.chunks_exact_mut(kp)).zip(inv) {
         // SAFETY: AVX-512F/BW/BF16 available (asserted); `d.len() == kp >=
         // row.len()`.
-        unsafe { simd::softmax_row_bf16(row, d) };
+        *inv = unsafe { simd::exp_row_bf16(row, d) };
     }
 }
 
@@ -230,57 +240,56 @@ mod simd {
         (1.0 / f) as f32
     }
 
-    /// Softmax of `row` (its exponentials left in `row`), written to `dst` in
-    /// bf16 (round to nearest even), `dst[row.len()..]` zeroed.
+    /// `exp(row - max(row))` (weights below `e^-60` of the largest flushed to
+    /// zero) written to `dst` in bf16 (round to nearest even), `dst[row.len()..]`
+    /// zeroed; returns `1 / sum` of the exponentials. The polynomial is of
+    /// degree 5 (relative error < 2.5e-6, far below bf16's 2^-9).
     ///
     /// # Safety
     /// AVX-512F/BW/BF16 available; `dst.len() >= row.len()`.
     #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
-    pub unsafe fn softmax_row_bf16(row: &mut [f32], dst: &mut [u16]) {
+    pub unsafe fn exp_row_bf16(row: &[f32], dst: &mut [u16]) -> f32 {
         let n = row.len();
-        let inv = unsafe { exp_row(row) };
         let p = row.as_ptr();
         let q = dst.as_mut_ptr();
-        let inv = _mm512_set1_ps(inv);
-        let mut i = 0;
-        while i < n {
+        let lanes = |rest: usize| -> __mmask16 { ((1u32 << rest.min(16)) - 1) as __mmask16 };
+        let mut mx = _mm512_set1_ps(f32::NEG_INFINITY);
+        for i in (0..n).step_by(16) {
+            // SAFETY: lanes `i .. min(i + 16, n)` are inside `row`; masked
+            // lanes are not accessed.
+            let v = unsafe {
+                _mm512_mask_loadu_ps(_mm512_set1_ps(f32::NEG_INFINITY), lanes(n - i), p.add(i))
+            };
+            mx = _mm512_max_ps(mx, v);
+        }
+        let m = _mm512_set1_ps(_mm512_reduce_max_ps(mx));
+        let mut sum = _mm512_setzero_ps();
+        for i in (0..n).step_by(32) {
             let rest = n - i;
-            let m_lo: __mmask16 = if rest >= 16 {
-                0xFFFF
-            } else {
-                ((1u32 << rest) - 1) as __mmask16
-            };
-            let m_hi: __mmask16 = if rest >= 32 {
-                0xFFFF
-            } else if rest > 16 {
-                ((1u32 << (rest - 16)) - 1) as __mmask16
-            } else {
-                0
-            };
-            let m_out: __mmask32 = if rest >= 32 {
-                u32::MAX
-            } else {
-                ((1u64 << rest) - 1) as u32
-            };
-            // SAFETY: lanes `i .. i + min(rest, 32)` are inside `row` and `dst`
+            let (m_lo, m_hi) = (lanes(rest), lanes(rest.saturating_sub(16)));
+            // SAFETY: lanes `i .. min(i + 32, n)` are inside `row` and `dst`
             // (`dst.len() >= n`); masked lanes are not accessed.
             unsafe {
-                let lo = _mm512_mul_ps(_mm512_maskz_loadu_ps(m_lo, p.add(i)), inv);
-                let hi = if m_hi != 0 {
-                    _mm512_mul_ps(_mm512_maskz_loadu_ps(m_hi, p.add(i + 16)), inv)
+                let lo = _mm512_maskz_loadu_ps(m_lo, p.add(i));
+                let lo = _mm512_maskz_mov_ps(m_lo, exp_neg::<5>(_mm512_sub_ps(lo, m)));
+                let hi = if rest > 16 {
+                    let hi = _mm512_maskz_loadu_ps(m_hi, p.add(i + 16));
+                    _mm512_maskz_mov_ps(m_hi, exp_neg::<5>(_mm512_sub_ps(hi, m)))
                 } else {
                     _mm512_setzero_ps()
                 };
+                sum = _mm512_add_ps(sum, _mm512_add_ps(lo, hi));
                 let v = _mm512_cvtne2ps_pbh(hi, lo);
+                let m_out: __mmask32 = ((1u64 << rest.min(32)) - 1) as u32;
                 _mm512_mask_storeu_epi16(
                     q.add(i).cast(),
                     m_out,
                     std::mem::transmute::<__m512bh, __m512i>(v),
                 );
             }
-            i += 32;
         }
         dst[n..].fill(0);
+        1.0 / _mm512_reduce_add_ps(sum)
     }
 
     /// Replace `row` by `exp(row - max(row))` (weights below `e^-60` of the

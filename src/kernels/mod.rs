@@ -28,6 +28,7 @@ mod tiled;
 #[cfg(target_arch = "x86_64")]
 pub(crate) use attention::exp_neg;
 pub use attention::{attention, AttnInput};
+pub use avx512::bf16_full_rate;
 pub use bf16::{bf16_to_f32, f32_to_bf16};
 pub use pack::PackedWeight;
 pub use tiled::{gemm_tiled, gemm_tiled_act, Tiled};

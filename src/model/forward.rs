@@ -5,7 +5,7 @@ use super::config::{Config, Variant};
 use super::layers::{attention_rows_on, gelu_inplace, sigmoid, LayerNorm, Linear, Strided};
 use super::workspace::{none, sized, split_rows, Exec, Workspace};
 use crate::error::{Error, Result};
-use crate::kernels::KernelPath;
+use crate::kernels::{bf16_full_rate, KernelPath};
 use rayon::prelude::*;
 
 fn linear(vb: &VarBuilder<'_, '_>, outputs: usize, inputs: usize) -> Result<Linear> {
@@ -320,12 +320,15 @@ struct Heads<'a> {
     heads: usize,
 }
 
-/// The kernel path of the attention products for linear layers on `path`: on
-/// AVX512-BF16 (no AMX) the attention stays fp32 (its narrow products, `dh`
-/// inputs or `dh` outputs per head, run no faster in bf16 there, and the
-/// conversions of scores and keys would be pure overhead).
+/// The kernel path of the attention products for linear layers on `path`.
+/// On AVX512-BF16 without AMX the attention runs in bf16 only where
+/// `vdpbf16ps` has twice the FMA's multiply-add rate
+/// ([`bf16_full_rate`]: 1.1x at batch 1, 1.2x at batch 16 over the
+/// whole decoder on a Zen 4). Elsewhere it stays fp32: its narrow products
+/// (`dh` inputs or `dh` outputs per head) run no faster in bf16, and the
+/// conversions of scores and keys would be pure overhead.
 fn attention_path(path: KernelPath) -> KernelPath {
-    if path == KernelPath::Avx512Bf16 {
+    if path == KernelPath::Avx512Bf16 && !bf16_full_rate() {
         KernelPath::Fp32Faer
     } else {
         path
