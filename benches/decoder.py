@@ -283,7 +283,8 @@ def _wrench(out: Any) -> np.ndarray:
 def cpu_peak_gflops(threads: int) -> tuple[float, str]:
     """Theoretical fp32 FMA peak from lscpu, with its formula.
 
-    Lanes: 16 fp32 with AVX-512F, 8 with AVX2. The clock is lscpu's max MHz, or
+    Lanes: 16 fp32 with AVX-512F, 8 with AVX2 or on AMD Zen 4 (whose two FMA
+    units are 256 bits wide; bf16 ``vdpbf16ps`` doubles the rate). The clock is lscpu's max MHz, or
     derived from BogoMIPS on virtual machines (a rough estimate: the practical
     GEMM peak measured in the same run is the more useful yardstick).
     """
@@ -303,6 +304,10 @@ def cpu_peak_gflops(threads: int) -> tuple[float, str]:
     flags = re.search(r"Flags:(.*)", text)
     avx512 = bool(flags and " avx512f" in flags.group(1))
     lanes, isa = (16, "AVX-512") if avx512 else (8, "AVX2")
+    # AMD Zen 4 (family 25) runs 512-bit FMAs on its two 256-bit units: one per cycle.
+    amd = re.search(r"Vendor ID:\s*AuthenticAMD", text) and re.search(r"CPU family:\s*25\b", text)
+    if avx512 and amd:
+        lanes, isa = 8, "AVX-512 on 256-bit units, Zen 4"
     peak = threads * ghz * 2 * lanes * 2
     return peak, f"{threads} cores x {ghz:.2f} GHz x 2 FMA units x {lanes} fp32 lanes ({isa}) x 2"
 

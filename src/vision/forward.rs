@@ -45,14 +45,12 @@ const QUERY_BLOCK: usize = 64;
 /// Rows per sub-block of the row-local pass (its MLP hidden rows stay in L2).
 const SUB: usize = 128;
 
-/// Inputs per packed slice of a weight on the row-major paths (fp32,
-/// AVX512-BF16): every product runs as accumulating products over slices of
-/// about this width, so that the weight panel of a slice (32 columns) stays in
-/// L1 across the row blocks. Measured on ViT-S shapes
-/// (`examples/vit_slices.rs`, 128 rows): fp32 AVX-512 1.0-1.05x faster than
-/// unsliced (the row-major AMX kernel 1.2-1.4x; the encoder's AMX path reads
-/// tiled activations and keeps whole sums in the tiles instead, 1.1-1.15x
-/// faster than sliced over the encoder, single thread, batch 8).
+/// Inputs per packed slice of a weight on the fp32 AVX-512 path: every product
+/// runs as accumulating products over slices of about this width, so that the
+/// weight panel of a slice (32 columns) stays in L1 across the row blocks.
+/// Measured on ViT-S shapes (`examples/vit_slices.rs`, 128 rows): 1.0-1.05x
+/// faster than unsliced on a Sapphire Rapids, 0.97-0.99x on a Zen 4. The bf16
+/// paths use one slice (see [`Dense::new`]).
 const K_SLICE: usize = 192;
 
 /// `y = x W^T + b` with `W` packed for one kernel path, in slices of inputs.
@@ -75,8 +73,10 @@ impl Dense {
     ) -> Dense {
         assert_eq!(weight.len(), outputs * inputs, "weight shape");
         // On AMX the blocks' products read tiled activations and keep the
-        // whole sum in the tiles (`kernels::gemm_tiled`): one slice.
-        let count = if kernel == KernelPath::AmxBf16 {
+        // whole sum in the tiles (`kernels::gemm_tiled`): one slice. On
+        // AVX512-BF16 one slice is faster too (1.04-1.10x on the ViT-S shapes
+        // on a Zen 4, `examples/vit_slices.rs`): its panels are half the size.
+        let count = if kernel.is_bf16() {
             1
         } else {
             (inputs / K_SLICE).max(1)
