@@ -18,6 +18,7 @@ pub mod kernels;
 pub mod labels;
 pub mod metrics;
 pub mod model;
+pub mod threads;
 pub mod vision;
 
 pub use error::{Error, Result};

@@ -65,14 +65,7 @@ impl Config {
                 ));
             }
         }
-        if !(self.contact_threshold.is_finite() && self.contact_threshold >= 0.0) {
-            return Err(Error::invalid(
-                "contact_threshold",
-                "a finite value >= 0",
-                self.contact_threshold,
-            ));
-        }
-        Ok(())
+        crate::labels::check_threshold("contact_threshold", self.contact_threshold)
     }
 }
 

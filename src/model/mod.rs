@@ -58,12 +58,6 @@ pub struct ContactDecoder {
     num_threads: usize,
 }
 
-fn default_threads() -> usize {
-    std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1)
-}
-
 impl ContactDecoder {
     /// Load a checkpoint file; `num_threads` defaults to the available cores.
     pub fn load(path: &Path, num_threads: Option<usize>) -> Result<ContactDecoder> {
@@ -73,20 +67,9 @@ impl ContactDecoder {
 
     /// Load a checkpoint from the bytes of a safetensors file.
     pub fn from_bytes(bytes: &[u8], num_threads: Option<usize>) -> Result<ContactDecoder> {
-        let num_threads = num_threads.unwrap_or_else(default_threads);
-        if num_threads == 0 || num_threads > 1024 {
-            return Err(Error::invalid(
-                "num_threads",
-                "between 1 and 1024",
-                num_threads,
-            ));
-        }
+        let num_threads = crate::threads::checked(num_threads)?;
         let model = load_model(bytes)?;
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(num_threads)
-            .thread_name(|i| format!("zerotouch-decoder-{i}"))
-            .build()
-            .map_err(|e| Error::invalid("num_threads", "a thread pool", e.to_string()))?;
+        let pool = crate::threads::pool(num_threads, "decoder")?;
         Ok(ContactDecoder {
             model,
             workspaces: WorkspacePool::default(),

@@ -255,12 +255,12 @@ pub(crate) fn positive_int(obj: &Bound<'_, PyAny>, name: &str, max: usize) -> Py
     Ok(int_in(obj, name, (1, max as u64), &what, &what)? as usize)
 }
 
-/// The largest `num_threads` a model accepts (as the core checks).
-const MAX_THREADS: usize = 1024;
-
-/// A `num_threads` keyword: `None` (all cores) or an integer in `[1, 1024]`.
+/// A `num_threads` keyword: `None` (all cores) or an integer in
+/// `[1, MAX_THREADS]` (the core's bound).
 pub(crate) fn thread_count(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Option<usize>> {
-    optional(obj, |n| positive_int(n, "num_threads", MAX_THREADS))
+    optional(obj, |n| {
+        positive_int(n, "num_threads", crate::threads::MAX_THREADS)
+    })
 }
 
 /// `convert(obj)`, or `None` when `obj` is absent or Python `None`.

@@ -72,12 +72,6 @@ pub struct VisualEncoder {
     requested: Precision,
 }
 
-fn default_threads() -> usize {
-    std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1)
-}
-
 /// Where the weights and the config of `path` are.
 fn locate(path: &Path) -> Result<(PathBuf, Option<PathBuf>)> {
     if path.is_dir() {
@@ -157,14 +151,7 @@ impl VisualEncoder {
         num_threads: Option<usize>,
         kernel: KernelPath,
     ) -> Result<VisualEncoder> {
-        let num_threads = num_threads.unwrap_or_else(default_threads);
-        if num_threads == 0 || num_threads > 1024 {
-            return Err(Error::invalid(
-                "num_threads",
-                "between 1 and 1024",
-                num_threads,
-            ));
-        }
+        let num_threads = crate::threads::checked(num_threads)?;
         let tensors = weights::Tensors::parse(bytes)?;
         let config = match tensors.layout {
             Layout::HuggingFace => {
@@ -181,11 +168,7 @@ impl VisualEncoder {
         };
         let vit = Vit::load(&tensors, config, kernel)?;
         tensors.check_no_unexpected()?;
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(num_threads)
-            .thread_name(|i| format!("zerotouch-encoder-{i}"))
-            .build()
-            .map_err(|e| Error::invalid("num_threads", "a thread pool", e.to_string()))?;
+        let pool = crate::threads::pool(num_threads, "encoder")?;
         Ok(VisualEncoder {
             vit,
             layout: tensors.layout,
