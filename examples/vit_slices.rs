@@ -37,7 +37,11 @@ fn main() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(9);
     let _ = Instant::now();
-    for path in [KernelPath::Fp32Avx512, KernelPath::AmxBf16, KernelPath::Avx512Bf16] {
+    for path in [
+        KernelPath::Fp32Avx512,
+        KernelPath::AmxBf16,
+        KernelPath::Avx512Bf16,
+    ] {
         if !path.available() {
             continue;
         }
