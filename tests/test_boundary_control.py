@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from zerotouch import InvalidInputError, TerminationController, _core
@@ -268,6 +268,11 @@ anyval = st.one_of(st.floats(-3, 3), st.just(math.nan), st.just(math.inf), st.no
 
 
 @settings(max_examples=150, deadline=None)
+@example(  # a fault on a closed reading, then a NaN reading: the fault holds
+    mode="command", closed_up=False, step=0.5, confirm=1, slip=None, timeout=None, start=1,
+    frames=[(math.nan, 0.0, math.nan), (0.0, math.nan, 1.0), (0.0, math.nan, 0.0),
+            (math.inf, math.inf, math.nan)],
+)
 @given(
     mode=st.sampled_from(["measured", "command"]),
     closed_up=st.booleans(),
@@ -318,9 +323,12 @@ def test_safety_properties_in_both_modes(mode: str, closed_up: bool, step: float
                 assert cmd == clamped  # no command yet, reading far outside: nearest valid position
             else:
                 assert abs(cmd - g) <= step * (1 + 1e-12)  # one step from the gripper
-        if ctl.state == "fault" and ctl.reason == "closed_without_target":
-            # the command reached closed, or the measured position did: the measured
-            # mode holds that position, the command mode its last command (no move)
+        if before == "fault" and held is not None:
+            assert ctl.held_position == held  # once known, a fault's held position never moves
+        if before != "fault" and ctl.state == "fault" and ctl.reason == "closed_without_target":
+            # On the tick of the fault: the command reached closed, or the measured
+            # position did (this tick's reading; later readings may be anything): the
+            # measured mode holds that position, the command mode its last command.
             assert ctl.held_position == closed or (
                 g is not None and sign * (g - closed) >= 0
                 and (mode == "measured" or ctl.held_position == cmd == previous))
