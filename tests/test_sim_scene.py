@@ -104,15 +104,48 @@ def test_tilted_gravity_has_the_expected_components() -> None:
     np.testing.assert_allclose(np.abs(g), [0.5, 0.0, math.sqrt(3) / 2], atol=1e-9)
 
 
-def test_scene_has_wrist_camera_between_the_fingers() -> None:
-    env = GraspEnv(get_object("bottle"))
+def _pixel(env: GraspEnv, point: np.ndarray, size: int = 64) -> np.ndarray:
+    """Pinhole projection of a world point into the wrist image (column, row)."""
     cam = env.model.camera(WRIST_CAMERA)
-    env.reset(GraspPose(position=(0.0, 0.0, 0.2)), closure=0.0)
-    # the camera looks along its -z: towards gripper +z (between the fingers)
-    cam_rot = env.data.cam_xmat[cam.id].reshape(3, 3)
-    view_dir = -cam_rot[:, 2]
-    assert view_dir @ env.base_rotation()[:, 2] > 0.9
-    assert mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_SITE, WRIST_CAMERA) >= 0
+    rot = env.data.cam_xmat[cam.id].reshape(3, 3)
+    q = rot.T @ (point - env.data.cam_xpos[cam.id])
+    f = 0.5 * size / math.tan(math.radians(0.5 * float(env.model.cam_fovy[cam.id])))
+    return np.array([0.5 * size + f * q[0] / -q[2], 0.5 * size - f * q[1] / -q[2]])
+
+
+@pytest.mark.parametrize("name", ["box", "can", "bottle", "cup", "tube"])
+def test_wrist_camera_sees_both_gauges_slide_apart_by_the_pad_compression(name: str) -> None:
+    env = _grasped(name, squeeze=0.0)
+    ids = {n: mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_GEOM, n)
+           for n in ("left_pad_gauge", "left_finger_gauge", "right_pad_gauge", "right_finger_gauge")}
+    assert min(ids.values()) >= 0
+    # visual only: no contacts, no mass
+    for i in ids.values():
+        assert env.model.geom_contype[i] == env.model.geom_conaffinity[i] == 0
+        assert env.model.geom_size[i].min() > 0
+    cam = env.model.camera(WRIST_CAMERA)
+    view_dir = -env.data.cam_xmat[cam.id].reshape(3, 3)[:, 2]
+    assert view_dir @ env.base_rotation()[:, 0] > 0.9  # looks across the fingers, along gripper +x
+
+    def offsets() -> tuple[float, float]:
+        px = {n: _pixel(env, env.data.geom_xpos[i]) for n, i in ids.items()}
+        for p in px.values():
+            assert 0 <= p[0] < 64 and 0 <= p[1] < 64
+        return (px["left_pad_gauge"][0] - px["left_finger_gauge"][0],
+                px["right_pad_gauge"][0] - px["right_finger_gauge"][0])
+
+    rest = offsets()
+    for _ in range(40):
+        env.step(1.0)
+    squeezed = offsets()
+    d = env.pad_spring_force("left") / env.gripper.pad_stiffness
+    assert d > 0.005
+    # image right is gripper -y, so the left finger is on the image's left. Closing moves each
+    # tab inwards while its stem stays on the object: stem minus tab falls on the left and
+    # grows on the right, by the compression in pixels (at least 0.3 px per N here)
+    shift = (rest[0] - squeezed[0], squeezed[1] - rest[1])
+    for s in shift:
+        assert s > 0.3 * env.pad_spring_force("left")
 
 
 def test_stall_force_limits_full_closure() -> None:

@@ -21,8 +21,12 @@ Fz**, the sensor convention of SPEC.md. Moments are taken about the site.
 The gripper position is the normalised **closure** ``s`` in ``[0, 1]``: ``0`` is
 fully open (pad gap ``GripperSpec.max_gap``), ``1`` is fully closed (gap 0).
 
-A camera ``wrist_cam`` on the palm looks along gripper ``+z`` between the fingers
-(the wrist camera); a free camera ``scene_cam`` looks at the table.
+A camera ``wrist_cam`` on a bracket of the palm (:data:`WRIST_CAMERA_POS`) looks
+across the fingers along gripper ``+x`` (the wrist camera); image right is gripper
+``-y`` and image up is gripper ``+z``. Each finger carries a visual-only deflection
+gauge (:func:`_gauge_xml`): a stem on the pad and a tab on the finger that slide
+apart by the pad's compression, as a camera sees a gel or a finger deflect. A free
+camera ``scene_cam`` looks at the table.
 
 API
 ---
@@ -91,7 +95,7 @@ SIDES = ("left", "right")
 reference (``GraspEnv.fz``)."""
 
 WRIST_CAMERA = "wrist_cam"
-"""Name of the wrist camera in the MJCF (looks between the fingers)."""
+"""Name of the wrist camera in the MJCF (sees both fingers and their gauges)."""
 
 SCENE_CAMERA = "scene_cam"
 """Name of a fixed overview camera."""
@@ -121,13 +125,13 @@ class GripperSpec:
 
     max_gap: float = 0.11
     pad_half: tuple[float, float, float] = (0.012, 0.004, 0.015)
-    pad_stiffness: float = 2500.0
+    pad_stiffness: float = 1000.0
     pad_damping: float = 12.0
     pad_mass: float = 0.02
-    pad_travel: float = 0.02
+    pad_travel: float = 0.035
     pad_friction: float = 1.0
     finger_speed: float = 0.06
-    stall_force: float = 40.0
+    stall_force: float = 30.0
     finger_length: float = 0.065
     base_speed: float = 0.10
     finger_mass: float = 0.10
@@ -208,6 +212,54 @@ def _object_xml(obj: ObjectSpec) -> str:
     </body>"""
 
 
+WRIST_CAMERA_POS = (-0.10, 0.0, -0.045)
+"""Position of the wrist camera in the gripper frame, m: on a bracket 10 cm out along
+gripper ``-x``, level with the deflection gauges (above any object's top), so that it
+sees both fingers, their gauges and the object between them."""
+
+WRIST_CAMERA_TARGET = (0.0, 0.0, -0.03)
+"""The point of the gripper frame the wrist camera looks at, m."""
+
+WRIST_FOVY = 62.0
+"""Field of view of the wrist camera, degrees (square images)."""
+
+GAUGE_HEIGHT = 0.035
+"""Height of a finger's deflection gauge above the pad (towards the palm), m."""
+
+
+def _wrist_camera_pose() -> tuple[str, str]:
+    """MJCF ``pos`` and ``xyaxes`` of the wrist camera: image right is gripper ``-y``."""
+    pos = np.asarray(WRIST_CAMERA_POS)
+    forward = np.asarray(WRIST_CAMERA_TARGET) - pos
+    forward /= np.linalg.norm(forward)
+    right = np.array([0.0, -1.0, 0.0])
+    up = np.cross(-forward, right)
+    return _fmt(pos), _fmt(np.concatenate([right, up]))
+
+
+def _gauge_xml(side: str, g: GripperSpec) -> tuple[str, str]:
+    """The visual-only deflection gauge of one finger: ``(pad stem, finger tab)``.
+
+    A white stem rises from the back of the pad towards the palm, above any object's
+    top; a red tab on the finger sits just above its tip, aligned with it at rest. The
+    two carry no contacts and no mass. When the pad spring compresses by ``d``
+    (``|Fz| / pad_stiffness``), the stem moves ``d`` outwards relative to the tab, so
+    the wrist camera sees the pad's deflection, as a camera sees a real gel or
+    finger deflect.
+    """
+    sign = 1.0 if side == "left" else -1.0
+    hx, pt, hz = g.pad_half
+    y = sign * (2.0 * pt + 0.003)
+    stem_half = (hx, 0.003, 0.5 * GAUGE_HEIGHT)
+    tab_half = (hx, 0.003, 0.004)
+    common = 'contype="0" conaffinity="0" mass="0" group="1"'
+    stem = (f'\n          <geom name="{side}_pad_gauge" type="box" size="{_fmt(stem_half)}" '
+            f'pos="0 {y:.6g} {-hz - stem_half[2]:.6g}" rgba="0.95 0.95 0.95 1" {common}/>')
+    tab = (f'\n        <geom name="{side}_finger_gauge" type="box" size="{_fmt(tab_half)}" '
+           f'pos="0 {y:.6g} {-hz - GAUGE_HEIGHT - tab_half[2]:.6g}" rgba="0.9 0.15 0.1 1" {common}/>')
+    return stem, tab
+
+
 def _finger_xml(side: str, g: GripperSpec) -> str:
     sign = 1.0 if side == "left" else -1.0
     pt = g.pad_half[1]
@@ -221,6 +273,7 @@ def _finger_xml(side: str, g: GripperSpec) -> str:
     open_y = sign * g.max_gap / 2.0
     # The sensor site's +z points out of the pad surface towards the object (-sign y).
     sensor_xyaxes = "1 0 0 0 0 1" if side == "left" else "-1 0 0 0 0 1"
+    pad_gauge, finger_gauge = _gauge_xml(side, g)
     return f"""
       <body name="{side}_finger" pos="0 {open_y:.6g} 0" gravcomp="1">
         <joint name="{side}_finger_joint" type="slide" axis="0 {-sign:.0f} 0"
@@ -234,8 +287,8 @@ def _finger_xml(side: str, g: GripperSpec) -> str:
           <geom name="{side}_pad_geom" type="box" size="{_fmt(g.pad_half)}" pos="0 {pad_y:.6g} 0"
                 mass="{g.pad_mass:.6g}" rgba="0.15 0.15 0.15 1" condim="4"
                 friction="{g.pad_friction:.6g} 0.004 0.0001" contype="2" conaffinity="1"/>
-          <site name="{side}_pad_sensor" pos="0 0 0" xyaxes="{sensor_xyaxes}" size="0.003"/>
-        </body>
+          <site name="{side}_pad_sensor" pos="0 0 0" xyaxes="{sensor_xyaxes}" size="0.003"/>{pad_gauge}
+        </body>{finger_gauge}
       </body>"""
 
 
@@ -266,7 +319,7 @@ def scene_xml(
     """
     g = gripper or GripperSpec()
     palm_half = (0.025, g.max_gap / 2.0 + 0.03, 0.010)
-    cam_pos = f"-0.03 0 {-g.finger_length + 0.002:.6g}"
+    cam_pos, cam_axes = _wrist_camera_pose()
     return f"""<mujoco model="zerotouch_grasp">
   <compiler angle="degree" autolimits="true"/>
   <option timestep="{timestep:.6g}" integrator="implicitfast" cone="elliptic" impratio="10" noslip_iterations="4"
@@ -284,7 +337,7 @@ def scene_xml(
       <geom name="palm" type="box" size="{_fmt(palm_half)}" mass="{g.base_mass:.6g}"
             pos="0 0 {-g.finger_length - palm_half[2]:.6g}" rgba="0.25 0.25 0.3 1"
             contype="2" conaffinity="1"/>
-      <camera name="{WRIST_CAMERA}" pos="{cam_pos}" xyaxes="0 -1 0 -0.97 0 0.24" fovy="70"/>
+      <camera name="{WRIST_CAMERA}" pos="{cam_pos}" xyaxes="{cam_axes}" fovy="{WRIST_FOVY:.6g}"/>
       <site name="{WRIST_CAMERA}" pos="{cam_pos}" size="0.003"/>{_finger_xml("left", g)}{_finger_xml("right", g)}
     </body>{_object_xml(obj)}
   </worldbody>
