@@ -140,6 +140,9 @@ def main() -> int:
     parser.add_argument("--dim", type=int, default=64)
     parser.add_argument("--depth", type=int, default=1)
     parser.add_argument("--batch-size", type=int, default=32)
+    parser.add_argument("--gripper-jitter", type=float, default=0.08,
+                        help="uniform offset (closure units) added to the training frames' gripper input "
+                             "(zerotouch.training.TrainConfig.gripper_jitter; 0 for none)")
     parser.add_argument("--eval-every", type=int, default=6, help="validation passes per epoch (selection candidates)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
@@ -176,7 +179,8 @@ def main() -> int:
         enc_cfg = EncoderConfig(image_size=image_size, hidden_size=args.hidden, num_hidden_layers=args.layers,
                                 num_attention_heads=args.heads)
         cfg = TrainConfig(variant="full", dim=args.dim, depth=args.depth, epochs=args.epochs, seed=args.seed, batch_size=args.batch_size,
-                          eval_every=args.eval_every, threads=args.threads, time_budget=60.0 * args.stage1_minutes)
+                          eval_every=args.eval_every, threads=args.threads, time_budget=60.0 * args.stage1_minutes,
+                          gripper_jitter=args.gripper_jitter)
         record: dict[str, Any] = {
             "format": "zerotouch-model-folder", "version": 1,
             "command": " ".join(sys.argv),
@@ -218,7 +222,8 @@ def main() -> int:
         for v in args.variants:
             vcfg = TrainConfig(variant=v, dim=args.dim, depth=args.depth, epochs=args.stage2_epochs, seed=args.seed,
                                batch_size=args.batch_size, eval_every=args.eval_every, threads=args.threads,
-                               time_budget=60.0 * args.stage2_minutes * share[v] / sum(share.values()))
+                               time_budget=60.0 * args.stage2_minutes * share[v] / sum(share.values()),
+                               gripper_jitter=args.gripper_jitter)
             r = train(tr_t, va_t, vcfg, log=lambda line, v=v: print("stage2", v, line, flush=True))
             r.export(out / "ablation" / f"{v}.safetensors")
             tr_pred = predict_torch(r.model, tr_t)

@@ -132,6 +132,24 @@ def test_joint_training_exports_a_folder_rust_reproduces(tmp_path) -> None:
     np.testing.assert_allclose(p.fstar, ref["fstar"][:8], rtol=1e-4, atol=1e-4)
 
 
+def test_gripper_jitter_offsets_only_the_training_input() -> None:
+    """TrainConfig.gripper_jitter: uniform offsets within +-j on the training step's input, none at 0."""
+    from zerotouch.training import TrainConfig, _gripper_input
+
+    grip = np.linspace(0, 1, 4000, dtype=np.float32)
+    idx = np.arange(0, 4000, 2)
+    exact = _gripper_input(grip, idx, TrainConfig(), np.random.default_rng(0)).numpy()
+    np.testing.assert_array_equal(exact, grip[idx])
+    noisy = _gripper_input(grip, idx, TrainConfig(gripper_jitter=0.08), np.random.default_rng(0)).numpy()
+    d = noisy - grip[idx]
+    assert noisy.dtype == np.float32 and np.abs(d).max() <= 0.08 + 1e-6
+    # uniform on [-0.08, 0.08]: mean ~0, standard deviation 0.08 / sqrt(3)
+    assert abs(d.mean()) < 0.006 and d.std() == pytest.approx(0.08 / np.sqrt(3), rel=0.08)
+    for bad in (-0.1, 1.5, float("nan"), True, "0.1"):
+        with pytest.raises(ValueError, match="gripper_jitter"):
+            TrainConfig(gripper_jitter=bad)  # type: ignore[arg-type]
+
+
 def test_offline_goals_against_numpy() -> None:
     from zerotouch.report import offline_goals
 

@@ -132,6 +132,14 @@ class TrainConfig:
             the schedule follows whichever of steps and time runs out first.
         eval_every: validation passes per epoch (checkpoint selection candidates).
         augment: random brightness/contrast/colour jitter of the images (joint).
+        gripper_jitter: half-width of a uniform random offset added to each training
+            frame's gripper input, closure units (0: none; validation and prediction
+            always read the true value). With it the closure alone no longer tells
+            ``Fz`` to within about ``gripper_jitter * max_gap / 2 * pad_stiffness``
+            (the sim: 0.08 -> +-4.4 N), so the model learns the force from what the
+            image shows of the fingers (their deflection gauges) instead of memorising
+            each training object's closure-to-force curve, which does not transfer to
+            an unseen object.
         seed: torch / shuffling seed.
         threads: torch intra-op threads.
     """
@@ -152,8 +160,14 @@ class TrainConfig:
     time_budget: float | None = None
     eval_every: int = 1
     augment: bool = True
+    gripper_jitter: float = 0.0
     seed: int = 0
     threads: int = 2
+
+    def __post_init__(self) -> None:
+        j = self.gripper_jitter
+        if isinstance(j, bool) or not isinstance(j, (int, float)) or not 0.0 <= float(j) <= 1.0:
+            raise ValueError(f"gripper_jitter: expected a number in [0, 1] (closure units), found {j!r}")
 
     def decoder_config(self, visual_dim: int) -> Any:
         """The :class:`zerotouch.nn.DecoderConfig` of this run."""
@@ -258,6 +272,16 @@ def _augment(images: NDArray[np.uint8], rng: np.random.Generator) -> NDArray[np.
     x = (x - mean) * contrast + mean
     x = x * gain + rng.uniform(-10, 10, (b, 1, 1, 1)).astype(np.float32)
     return np.clip(x + 0.5, 0, 255).astype(np.uint8)
+
+
+def _gripper_input(gripper: NDArray[np.float32], idx: NDArray[np.int64], config: TrainConfig, rng: np.random.Generator) -> Any:
+    """The training step's gripper input: ``gripper[idx]`` plus ``TrainConfig.gripper_jitter`` noise."""
+    import torch
+
+    g = gripper[idx]
+    if config.gripper_jitter > 0.0:
+        g = (g + rng.uniform(-config.gripper_jitter, config.gripper_jitter, g.shape)).astype(np.float32)
+    return torch.from_numpy(np.ascontiguousarray(g))
 
 
 def encode_images(images: NDArray[np.uint8] | GraspDataset, encoder: Any = None, *, batch: int = 256) -> NDArray[np.float16]:
@@ -574,11 +598,12 @@ def train(
     torch.manual_seed(config.seed)
     model = _new_decoder(config, int(train_data.visual.shape[-1]), train_data)
     vis = train_data.visual
+    rng = np.random.default_rng(config.seed + 2)
 
     def step(idx: NDArray[np.int64]) -> dict[str, float]:
         model.train()
         out = model(
-            torch.from_numpy(vis[idx].astype(np.float32)), torch.from_numpy(train_data.gripper[idx]),
+            torch.from_numpy(vis[idx].astype(np.float32)), _gripper_input(train_data.gripper, idx, config, rng),
             torch.from_numpy(train_data.gravity[idx]),
         )
         loss, terms = _loss_terms(model, out, train_data, idx, config)
@@ -637,7 +662,7 @@ def train_joint(
         model.train()
         img = _augment(images[idx], rng) if config.augment else images[idx]
         tokens = enc(pixel_values=pixel_values(img)).last_hidden_state[:, 1:]
-        out = model(tokens, torch.from_numpy(train_data.gripper[idx]), torch.from_numpy(train_data.gravity[idx]))
+        out = model(tokens, _gripper_input(train_data.gripper, idx, config, rng), torch.from_numpy(train_data.gravity[idx]))
         loss, terms = _loss_terms(model, out, train_data, idx, config)
         loss.backward()
         return terms
