@@ -241,7 +241,7 @@ def _gauge_xml(side: str, g: GripperSpec) -> tuple[str, str]:
     """The visual-only deflection gauge of one finger: ``(pad stem, finger tab)``.
 
     A white stem rises from the back of the pad towards the palm, above any object's
-    top; a red tab on the finger sits just above its tip, aligned with it at rest. The
+    top; a red tab on the finger sits just above the stem's top, aligned with it at rest. The
     two carry no contacts and no mass. When the pad spring compresses by ``d``
     (``|Fz| / pad_stiffness``), the stem moves ``d`` outwards relative to the tab, so
     the wrist camera sees the pad's deflection, as a camera sees a real gel or
