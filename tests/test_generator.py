@@ -115,6 +115,37 @@ def test_firm_episode_closes_harder_than_the_demonstration() -> None:
         GeneratorConfig(firm_splits=("holdout",))
 
 
+def test_random_colours_change_the_look_only() -> None:
+    specs = episode_specs(1, 0, 1, seed=3)
+    train, test = specs[0], specs[-1]
+    assert (train.split, test.split) == ("train", "test")
+    plain, coloured = GeneratorConfig(image_size=24), GeneratorConfig(image_size=24, colour_splits=("train", "validation"))
+    f0, m0 = record_episode(train, plain)
+    f1, m1 = record_episode(train, coloured)
+    catalogue = CATALOG[train.object].rgba[:3]
+    assert (m0["colour_r"], m0["colour_g"], m0["colour_b"]) == pytest.approx(catalogue)
+    rgb = (m1["colour_r"], m1["colour_g"], m1["colour_b"])
+    assert rgb == pytest.approx(gen.episode_colour(m1["trial_seed"])[:3])
+    assert all(gen.COLOUR_RANGE[0] <= c <= gen.COLOUR_RANGE[1] for c in rgb) and rgb != pytest.approx(catalogue)
+    # the physics and the labels are the demonstration's, tick for tick; the image is not
+    for key in ("observation.wrench", "observation.state", "observation.tactile.deformation", "action"):
+        np.testing.assert_array_equal(f0[key], f1[key])
+    assert m1["fstar_ref"] == m0["fstar_ref"] and m1["demo_target"] == m0["demo_target"]
+    changed = np.any(f0["observation.images.wrist"] != f1["observation.images.wrist"], axis=-1)
+    assert changed[0].mean() > 0.01
+    # the test split keeps the catalogue look (its shifts are defined by it)
+    _, mt = record_episode(test, coloured)
+    assert (mt["colour_r"], mt["colour_g"], mt["colour_b"]) == pytest.approx(CATALOG[test.object].rgba[:3])
+    # per configuration, not per call; uniform over the range
+    draws = np.array([gen.episode_colour(s)[:3] for s in range(2000)])
+    assert np.array_equal(draws[7], gen.episode_colour(7)[:3])
+    np.testing.assert_allclose(draws.mean(0), np.mean(gen.COLOUR_RANGE), atol=0.03)
+    np.testing.assert_allclose(draws.std(0), np.ptp(gen.COLOUR_RANGE) / np.sqrt(12), atol=0.02)
+    for bad in (("holdout",), "train"):
+        with pytest.raises(ValueError, match="colour_splits"):
+            GeneratorConfig(colour_splits=bad)
+
+
 def test_generation_is_deterministic_and_resumable(tmp_path, monkeypatch) -> None:
     specs = episode_specs(2, 1, 1, seed=5)
     a = generate_dataset(tmp_path / "a", specs, FIRM, workers=2, progress=False)
@@ -196,4 +227,8 @@ def test_generate_cli(tmp_path) -> None:
     assert main(["generate", "--out", str(tmp_path / "f"), "--train", "1", "--validation", "0", "--test", "0",
                  "--image-size", "16", "--firm", "--no-progress"]) == 0
     assert list(load_lerobot(tmp_path / "f").episodes["kind"]) == ["demonstration", "firm"]
+    assert main(["generate", "--out", str(tmp_path / "c"), "--train", "1", "--validation", "0", "--test", "0",
+                 "--image-size", "16", "--random-colours", "--no-progress"]) == 0
+    ep = load_lerobot(tmp_path / "c").episodes
+    assert float(ep["colour_r"][0]) == pytest.approx(gen.episode_colour(int(ep["trial_seed"][0]))[0])
     assert main(["generate", "--out", str(tmp_path / "h"), "--record-every", "3", "--no-progress"]) == 2

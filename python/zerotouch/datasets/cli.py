@@ -61,6 +61,9 @@ def add_subcommands(subparsers: Any) -> None:
     g.add_argument("--firm", action="store_true",
                    help="also record a firm episode per train/validation configuration (closed harder than its "
                         "demonstration; supervises the wrench, never F*)")
+    g.add_argument("--random-colours", action="store_true",
+                   help="draw each train/validation object's colour at random per configuration (physics and labels "
+                        "unchanged; the test split keeps the catalogue colours)")
     g.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     g.set_defaults(func=_generate)
 
@@ -106,7 +109,10 @@ def _generate(args: argparse.Namespace) -> int:
     try:
         specs = episode_specs(args.train, args.validation, args.test, seed=args.seed)
         firm = ("train", "validation") if args.firm else ()
-        config = GeneratorConfig(image_size=args.image_size, record_every=args.record_every, firm_splits=firm)
+        colours = ("train", "validation") if args.random_colours else ()
+        config = GeneratorConfig(
+            image_size=args.image_size, record_every=args.record_every, firm_splits=firm, colour_splits=colours
+        )
         root = generate_dataset(args.out, specs, config, workers=args.workers, progress=not args.no_progress)
     except ValueError as e:
         print(f"zerotouch generate: error: {e}", file=sys.stderr)

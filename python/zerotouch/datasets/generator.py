@@ -65,7 +65,7 @@ import os
 import shutil
 import time
 from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -181,6 +181,12 @@ class GeneratorConfig:
         firm_range: ``(a, b)``: a firm episode's closing target is drawn uniformly
             between ``a`` times the demonstration's target and ``b`` times the
             object's compression limit.
+        colour_splits: splits whose objects get a random colour per configuration
+            (:func:`episode_colour`), so that a model trained on them cannot tell
+            the objects apart by colour and has to read the force, and the grasp,
+            from geometry. Physics and labels do not change. Default: none (each
+            object in its catalogue colour); e.g. ``("train", "validation")``.
+            The test split's shifts are defined by their look: keep it out.
         settle_frames: ignored (kept for old call sites: the protocol fixes the timing).
         lift_hold_frames: ignored (as ``settle_frames``).
     """
@@ -192,6 +198,7 @@ class GeneratorConfig:
     pad: PadModel = PadModel(height=0.030, width=0.024)
     firm_splits: tuple[str, ...] = ()
     firm_range: tuple[float, float] = (1.3, 0.8)
+    colour_splits: tuple[str, ...] = ()
     settle_frames: int | None = None
     lift_hold_frames: int | None = None
 
@@ -202,6 +209,8 @@ class GeneratorConfig:
             raise ValueError(f"record_every: expected an integer in [1, 100], found {self.record_every!r}")
         if any(s not in SPLITS for s in self.firm_splits):
             raise ValueError(f"firm_splits: expected splits from {list(SPLITS)}, found {self.firm_splits!r}")
+        if isinstance(self.colour_splits, str) or any(s not in SPLITS for s in self.colour_splits):
+            raise ValueError(f"colour_splits: expected a tuple of splits from {list(SPLITS)}, found {self.colour_splits!r}")
         a, b = self.firm_range
         if not (1.0 <= a <= 10.0 and 0.0 < b <= 1.0):
             raise ValueError(f"firm_range: expected (a, b) with 1 <= a <= 10 and 0 < b <= 1, found {self.firm_range!r}")
@@ -386,6 +395,36 @@ class _TickRecorder:
             self.rec = None
 
 
+COLOUR_RANGE = (0.08, 0.92)
+"""Range of each RGB channel of :func:`episode_colour`."""
+
+
+def episode_colour(trial_seed: int) -> tuple[float, float, float, float]:
+    """The random object colour of a configuration (``GeneratorConfig.colour_splits``).
+
+    Each RGB channel is uniform in :data:`COLOUR_RANGE`, from
+    ``numpy.random.default_rng([trial_seed, 0xC0105])``: a configuration's
+    demonstration and firm episode share it, and it does not depend on the order
+    or the number of workers.
+
+    Args:
+        trial_seed: the configuration's ``TrialConfig.seed``.
+
+    Returns:
+        ``(r, g, b, 1.0)``.
+    """
+    rgb = np.random.default_rng([int(trial_seed), 0xC0105]).uniform(*COLOUR_RANGE, 3)
+    return (float(rgb[0]), float(rgb[1]), float(rgb[2]), 1.0)
+
+
+def _trial(spec: EpisodeSpec, config: GeneratorConfig) -> Any:
+    """``spec``'s configuration, in its random colour when its split asks for one."""
+    base = spec.trial()
+    if spec.split not in config.colour_splits:
+        return base
+    return replace(base, obj=replace(base.obj, rgba=episode_colour(base.seed)))
+
+
 def record_episode(spec: EpisodeSpec, config: GeneratorConfig | None = None) -> tuple[dict[str, NDArray[Any]], dict[str, Any]]:
     """Search the reference F* of ``spec``'s configuration and record its demonstration.
 
@@ -396,7 +435,7 @@ def record_episode(spec: EpisodeSpec, config: GeneratorConfig | None = None) -> 
     Returns:
         ``(frames, meta)``: feature name -> (T, ...) arrays, and the episode's
         metadata (the ``zerotouch.episode`` JSON): ``split``, ``condition``,
-        ``object``, ``appearance``, ``trial_index``, ``trial_seed``, ``stream_seed``,
+        ``object``, ``appearance``, ``colour_r/g/b`` (the object's rendered colour), ``trial_index``, ``trial_seed``, ``stream_seed``,
         ``fstar_ref`` (the search's F* label, N), ``demo_target`` (the
         demonstration's closing target, N), ``required_force`` (``-demo_target``),
         ``search_trials``, ``closing_start`` (first closing frame) and
@@ -410,7 +449,7 @@ def record_episode(spec: EpisodeSpec, config: GeneratorConfig | None = None) -> 
     from zerotouch.sim.reference import find_reference, replay_demo
 
     config = config or GeneratorConfig()
-    trial = spec.trial()
+    trial = _trial(spec, config)
     ref = find_reference(trial, spec=config.protocol, search=config.search)
     if ref.demo is None or not math.isfinite(ref.fstar):
         raise NoDemonstrationError(f"{spec.split}/{spec.condition}/{spec.index}: {ref.reason or 'no label'}")
@@ -455,7 +494,7 @@ def record_firm_episode(
     from zerotouch.sim.reference import _demo_trial
 
     config = config or GeneratorConfig()
-    trial = spec.trial()
+    trial = _trial(spec, config)
     lo = config.firm_range[0] * abs(float(demo_meta["demo_target"]))
     hi = config.firm_range[1] * float(trial.obj.compression_limit)
     if not hi > lo:
@@ -485,6 +524,7 @@ def _episode(
         "condition": spec.condition,
         "object": obj.name,
         "appearance": obj.appearance,
+        **{f"colour_{c}": float(x) for c, x in zip("rgb", obj.rgba[:3])},
         "kind": kind,
         "demonstration": kind == "demonstration",
         "trial_index": spec.index,
