@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import json
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -148,6 +150,34 @@ def test_gripper_jitter_offsets_only_the_training_input() -> None:
     for bad in (-0.1, 1.5, float("nan"), True, "0.1"):
         with pytest.raises(ValueError, match="gripper_jitter"):
             TrainConfig(gripper_jitter=bad)  # type: ignore[arg-type]
+
+
+def test_fstar_safety_reaches_the_loss() -> None:
+    """TrainConfig.fstar_safety: validated, and the training step's F* term is the weighted one."""
+    import torch
+
+    from zerotouch.nn import LossWeights
+    from zerotouch.training import TrainConfig
+
+    for bad in (0.0, 1.0, -0.1, float("nan"), True, "0.8"):
+        with pytest.raises(ValueError, match="fstar_safety"):
+            TrainConfig(fstar_safety=bad)  # type: ignore[arg-type]
+    assert TrainConfig().fstar_safety == 0.5 and LossWeights().fstar_safety == 0.5
+    # the training step's loss: a decoder whose F* head asks for too little on every frame
+    import zerotouch.training as zt
+    from zerotouch.nn import DecoderConfig, ZeroTouchDecoder
+
+    model = ZeroTouchDecoder(DecoderConfig(variant="state_only", visual_dim=8, dim=8, heads=2, state_hidden=8, latent_dim=8))
+    n = 4
+    data = SimpleNamespace(wrench=np.zeros((n, 6), np.float32), deformation=np.zeros((n, 18, 24, 3), np.float32),
+                           contact=np.zeros((n, 18, 24), np.float32), fstar=np.full(n, -3.0, np.float32),
+                           fstar_mask=np.ones(n, bool))
+    out = SimpleNamespace(wrench_norm=torch.zeros(n, 6), fstar_norm=torch.full((n,), 1.0), deformation=None, contact_logits=None)
+    idx = np.arange(n)
+    # norm buffers at their init (mean 0, std 1): target -3, prediction +1 -> smooth L1 3.5
+    _, plain = zt._loss_terms(model, out, data, idx, TrainConfig())
+    _, safe = zt._loss_terms(model, out, data, idx, TrainConfig(fstar_safety=0.8))
+    assert plain["fstar"] == pytest.approx(3.5) and safe["fstar"] == pytest.approx(2 * 0.8 * 3.5)
 
 
 def test_offline_goals_against_numpy() -> None:

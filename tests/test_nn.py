@@ -361,6 +361,38 @@ def test_fstar_loss_ignores_masked_frames() -> None:
     assert empty.item() == 0.0 and empty.requires_grad
 
 
+def test_fstar_loss_safety_weighs_asking_too_little() -> None:
+    mean, std = torch.tensor([-4.0]), torch.tensor([2.0])
+    target = torch.tensor([-6.0, -6.0, -6.0])  # normalized: -1
+    pred = torch.tensor([0.5, -3.0, -1.5])  # residuals +1.5, -2 (asks more), -0.5 (asks more)
+    mask = torch.ones(3, dtype=torch.bool)
+    # smooth L1 (beta 1): 1.0, 1.5, 0.125
+    plain = fstar_loss(pred, target, mask, mean, std)
+    assert plain.item() == pytest.approx((1.0 + 1.5 + 0.125) / 3)
+    assert fstar_loss(pred, target, mask, mean, std, safety=0.5).item() == pytest.approx(plain.item())
+    # safety 0.8: asking too little (frame 0) x1.6, asking more (frames 1, 2) x0.4
+    weighted = fstar_loss(pred, target, mask, mean, std, safety=0.8)
+    assert weighted.item() == pytest.approx((1.6 * 1.0 + 0.4 * 1.5 + 0.4 * 0.125) / 3)
+    for bad in (0.0, 1.0, -0.2, float("nan"), True, "0.8"):
+        with pytest.raises(zerotouch.InvalidInputError, match="safety"):
+            fstar_loss(pred, target, mask, mean, std, safety=bad)
+
+
+def test_fstar_loss_safety_moves_the_minimiser_to_the_quantile() -> None:
+    # one prediction for ten frames that look alike but have different labels: in the
+    # L1 regime the minimiser of the weighted loss is the (1 - safety) quantile of F*
+    labels = torch.tensor([-1.0, -2.0, -3.0, -4.0, -5.0, -6.0, -7.0, -8.0, -9.0, -10.0])
+    mask = torch.ones(10, dtype=torch.bool)
+    mean, std = torch.tensor([0.0]), torch.tensor([1.0])
+    grid = torch.linspace(-11.0, 0.0, 1101)
+    for safety, lo, hi in ((0.5, -6.0, -5.0), (0.85, -9.0, -8.0)):
+        losses = [fstar_loss(p.repeat(10), labels, mask, mean, std, beta=1e-3, safety=safety).item() for p in grid]
+        best = float(grid[int(np.argmin(losses))])
+        # numpy's quantile brackets the same interval of minimisers
+        q = float(np.quantile(labels.numpy(), 1.0 - safety))
+        assert lo - 1e-6 <= best <= hi + 1e-6 and lo - 1e-6 <= q <= hi + 1e-6, (safety, best, q)
+
+
 def test_decoder_losses_weighted_total() -> None:
     c = small("full")
     model = randomize(ZeroTouchDecoder(c))

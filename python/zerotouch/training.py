@@ -140,6 +140,12 @@ class TrainConfig:
             image shows of the fingers (their deflection gauges) instead of memorising
             each training object's closure-to-force curve, which does not transfer to
             an unseen object.
+        fstar_safety: asymmetry of the F* loss, in (0, 1) (0.5: the plain smooth L1;
+            :func:`zerotouch.nn.fstar_loss`). Above 0.5 asking for too little
+            compression costs more than asking for too much, so where the image
+            cannot tell grasps apart the model asks for the force that holds a
+            fraction ``fstar_safety`` of them, not their median. The F* label itself
+            (SPEC's) does not change, and neither do the offline metrics.
         seed: torch / shuffling seed.
         threads: torch intra-op threads.
     """
@@ -161,6 +167,7 @@ class TrainConfig:
     eval_every: int = 1
     augment: bool = True
     gripper_jitter: float = 0.0
+    fstar_safety: float = 0.5
     seed: int = 0
     threads: int = 2
 
@@ -168,6 +175,9 @@ class TrainConfig:
         j = self.gripper_jitter
         if isinstance(j, bool) or not isinstance(j, (int, float)) or not 0.0 <= float(j) <= 1.0:
             raise ValueError(f"gripper_jitter: expected a number in [0, 1] (closure units), found {j!r}")
+        q = self.fstar_safety
+        if isinstance(q, bool) or not isinstance(q, (int, float)) or not 0.0 < float(q) < 1.0:
+            raise ValueError(f"fstar_safety: expected a number in (0, 1), found {q!r}")
 
     def decoder_config(self, visual_dim: int) -> Any:
         """The :class:`zerotouch.nn.DecoderConfig` of this run."""
@@ -553,7 +563,7 @@ def _loss_terms(model: Any, out: Any, data: TrainingData, idx: NDArray[np.int64]
     loss, terms = decoder_losses(
         model, out, wrench=t(data.wrench[idx]), deformation=t(data.deformation[idx]), contact=t(data.contact[idx]),
         fstar=t(np.nan_to_num(data.fstar[idx])), fstar_mask=t(data.fstar_mask[idx]),
-        weights=LossWeights(fstar=config.fstar_weight),
+        weights=LossWeights(fstar=config.fstar_weight, fstar_safety=config.fstar_safety),
     )
     return loss, {k: float(v) for k, v in terms.items()}
 

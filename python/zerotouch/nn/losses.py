@@ -49,6 +49,7 @@ class LossWeights:
     Attributes:
         wrench, deformation, contact, fstar: multipliers (>= 0).
         beta: smooth-L1 transition point, in normalized units.
+        fstar_safety: asymmetry of the F* loss (see :func:`fstar_loss`); 0.5: none.
     """
 
     wrench: float = 1.0
@@ -56,6 +57,7 @@ class LossWeights:
     contact: float = 1.0
     fstar: float = 1.0
     beta: float = 1.0
+    fstar_safety: float = 0.5
 
 
 def _check_shape(t: Tensor, shape: tuple[int, ...], name: str) -> None:
@@ -121,11 +123,21 @@ def fstar_loss(
     std: Tensor,
     *,
     beta: float = 1.0,
+    safety: float = 0.5,
 ) -> Tensor:
     """F* loss on the masked (pre-contact) frames only.
 
     Frames outside ``mask`` contribute nothing, whatever their target (NaN allowed)
     or prediction.
+
+    ``safety`` weighs the two ways of being wrong: a frame whose prediction asks for
+    less compression than its label (``F̂* > F*``, compression is negative) counts
+    ``2 * safety`` times its smooth L1, one that asks for more counts
+    ``2 * (1 - safety)`` times. At 0.5 this is the plain smooth L1. Above it, where
+    the image cannot tell apart grasps that need different forces (the same look,
+    a different hidden content), the minimiser moves from the median of their
+    labels towards the ``(1 - safety)`` quantile: the force that holds a fraction
+    ``safety`` of them (the pinball loss, in the L1 regime).
 
     Args:
         fstar_norm: (B,) raw F*-head output (``DecoderOutput.fstar_norm``).
@@ -133,10 +145,16 @@ def fstar_loss(
         mask: (B,) bool, the frames that supervise F*.
         mean, std: (1,) training-set statistics (``model.norm.fstar_mean/std``).
         beta: smooth-L1 transition point.
+        safety: in (0, 1); the weight of asking too little (see above).
 
     Returns:
-        Scalar: mean smooth L1 over the masked frames; 0 if none is masked.
+        Scalar: mean (weighted) smooth L1 over the masked frames; 0 if none is masked.
+
+    Raises:
+        zerotouch.InvalidInputError: a mis-shaped input, or ``safety`` outside (0, 1).
     """
+    if isinstance(safety, bool) or not isinstance(safety, (int, float)) or not 0.0 < float(safety) < 1.0:
+        raise InvalidInputError(f"safety: expected a number in (0, 1), found {safety!r}")
     b = tuple(fstar_norm.shape)
     _check_shape(fstar, b, "fstar")
     _check_shape(mask, b, "fstar_mask")
@@ -144,6 +162,9 @@ def fstar_loss(
         raise InvalidInputError(f"fstar_mask: expected a bool tensor, found {mask.dtype}")
     target = torch.where(mask, (fstar - mean) / std, torch.zeros_like(fstar))
     per_frame = F.smooth_l1_loss(fstar_norm, target, beta=beta, reduction="none")
+    if safety != 0.5:  # F*'s std is positive: normalized and signed N errors agree in sign
+        too_little = fstar_norm > target
+        per_frame = per_frame * torch.where(too_little, 2.0 * safety, 2.0 * (1.0 - safety))
     per_frame = torch.where(mask, per_frame, torch.zeros_like(per_frame))
     return per_frame.sum() / mask.sum().clamp(min=1)
 
@@ -244,7 +265,8 @@ def decoder_losses(
                 "fstar_mask: expected the frames that supervise F* (pre-contact), found None"
             )
         terms["fstar"] = fstar_loss(
-            output.fstar_norm, fstar, fstar_mask, nrm.fstar_mean, nrm.fstar_std, beta=w.beta
+            output.fstar_norm, fstar, fstar_mask, nrm.fstar_mean, nrm.fstar_std, beta=w.beta,
+            safety=w.fstar_safety,
         )
         total = total + w.fstar * terms["fstar"]
     return total, terms
