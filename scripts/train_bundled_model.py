@@ -7,8 +7,9 @@ checkpoints are selected on the validation split (``zerotouch.training.selection
 and the test split is evaluated with the Rust encoder + decoder
 (``zerotouch.report``, bootstrap intervals, overall and per shift).
 
-    python scripts/train_bundled_model.py --dataset /work/data/world-v1 [--out DIR]
-    python scripts/train_bundled_model.py            # generates the dataset first
+    zerotouch generate --out data/world --random-colours
+    python scripts/train_bundled_model.py --dataset data/world [--out DIR]
+    python scripts/train_bundled_model.py            # generates that dataset first
 
 Writes ``DIR/encoder/`` (``Dinov2Model.save_pretrained``), ``DIR/decoder.safetensors``,
 ``DIR/ablation/<variant>.safetensors`` and ``DIR/training.json``. ``--compare`` also
@@ -143,6 +144,8 @@ def main() -> int:
     parser.add_argument("--gripper-jitter", type=float, default=0.08,
                         help="uniform offset (closure units) added to the training frames' gripper input "
                              "(zerotouch.training.TrainConfig.gripper_jitter; 0 for none)")
+    parser.add_argument("--fstar-safety", type=float, default=0.8,
+                        help="asymmetry of the F* loss (zerotouch.training.TrainConfig.fstar_safety; 0.5 for none)")
     parser.add_argument("--eval-every", type=int, default=6, help="validation passes per epoch (selection candidates)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
@@ -161,10 +164,10 @@ def main() -> int:
     tmp = None
     root = args.dataset
     if root is None:
-        from zerotouch.datasets.generator import generate_dataset
+        from zerotouch.datasets.generator import GeneratorConfig, generate_dataset
 
         tmp = Path(tempfile.mkdtemp(prefix="zerotouch-train-"))
-        root = generate_dataset(tmp / "data")
+        root = generate_dataset(tmp / "data", config=GeneratorConfig(colour_splits=("train", "validation")))
         timings["generate_dataset"] = round(time.perf_counter() - t_start, 1)
     try:
         t0 = time.perf_counter()
@@ -180,7 +183,7 @@ def main() -> int:
                                 num_attention_heads=args.heads)
         cfg = TrainConfig(variant="full", dim=args.dim, depth=args.depth, epochs=args.epochs, seed=args.seed, batch_size=args.batch_size,
                           eval_every=args.eval_every, threads=args.threads, time_budget=60.0 * args.stage1_minutes,
-                          gripper_jitter=args.gripper_jitter)
+                          gripper_jitter=args.gripper_jitter, fstar_safety=args.fstar_safety)
         record: dict[str, Any] = {
             "format": "zerotouch-model-folder", "version": 1,
             "command": " ".join(sys.argv),
@@ -223,7 +226,7 @@ def main() -> int:
             vcfg = TrainConfig(variant=v, dim=args.dim, depth=args.depth, epochs=args.stage2_epochs, seed=args.seed,
                                batch_size=args.batch_size, eval_every=args.eval_every, threads=args.threads,
                                time_budget=60.0 * args.stage2_minutes * share[v] / sum(share.values()),
-                               gripper_jitter=args.gripper_jitter)
+                               gripper_jitter=args.gripper_jitter, fstar_safety=args.fstar_safety)
             r = train(tr_t, va_t, vcfg, log=lambda line, v=v: print("stage2", v, line, flush=True))
             r.export(out / "ablation" / f"{v}.safetensors")
             tr_pred = predict_torch(r.model, tr_t)
