@@ -7,7 +7,7 @@ checkpoints are selected on the validation split (``zerotouch.training.selection
 and the test split is evaluated with the Rust encoder + decoder
 (``zerotouch.report``, bootstrap intervals, overall and per shift).
 
-    zerotouch generate --out data/world --random-colours
+    zerotouch generate --out data/world --random-colours --firm
     python scripts/train_bundled_model.py --dataset data/world [--out DIR]
     python scripts/train_bundled_model.py            # generates that dataset first
 
@@ -167,7 +167,8 @@ def main() -> int:
         from zerotouch.datasets.generator import GeneratorConfig, generate_dataset
 
         tmp = Path(tempfile.mkdtemp(prefix="zerotouch-train-"))
-        root = generate_dataset(tmp / "data", config=GeneratorConfig(colour_splits=("train", "validation")))
+        splits = ("train", "validation")
+        root = generate_dataset(tmp / "data", config=GeneratorConfig(colour_splits=splits, firm_splits=splits))
         timings["generate_dataset"] = round(time.perf_counter() - t_start, 1)
     try:
         t0 = time.perf_counter()
