@@ -16,6 +16,7 @@
 //! as slice indexing does) before any `unsafe` code runs, and the tails of
 //! every dimension go through zero padding or masked loads and stores.
 
+mod aligned;
 pub(crate) mod amx;
 mod attention;
 mod avx512;

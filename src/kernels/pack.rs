@@ -19,6 +19,7 @@ use std::cell::RefCell;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
+use super::aligned::Aligned;
 use super::{amx, avx512, bf16, Gemm, KernelPath};
 
 pub(crate) const NR: usize = 32;
@@ -31,8 +32,9 @@ pub(crate) fn round_up(v: usize, to: usize) -> usize {
 #[derive(Debug, Clone)]
 enum Data {
     WeightT(Vec<f32>),
-    F32(Vec<f32>),
-    Bf16(Vec<u16>),
+    /// Panels on 64-byte boundaries (their rows are 64-byte vector loads).
+    F32(Aligned<f32>),
+    Bf16(Aligned<u16>),
 }
 
 /// A weight matrix packed for one [`KernelPath`].
@@ -44,7 +46,7 @@ pub struct PackedWeight {
     data: Data,
     /// bf16 paths with rounding compensation: `bf16(W - bf16(W))`, packed like
     /// the weight (see [`PackedWeight::from_weight_t_compensated`]).
-    residual: Option<Vec<u16>>,
+    residual: Option<Aligned<u16>>,
 }
 
 impl PackedWeight {
@@ -162,7 +164,7 @@ impl PackedWeight {
     }
 
     /// The bf16 buffer, cleared and zero-filled to `len` (reusing the allocation).
-    fn bf16_buffer(&mut self, k: usize, n: usize, len: usize) -> Vec<u16> {
+    fn bf16_buffer(&mut self, k: usize, n: usize, len: usize) -> Aligned<u16> {
         assert!(
             self.path.available(),
             "kernel path {} is not available on this CPU",
@@ -172,10 +174,9 @@ impl PackedWeight {
         self.n = n;
         let mut v = match std::mem::replace(&mut self.data, Data::WeightT(Vec::new())) {
             Data::Bf16(v) => v,
-            _ => Vec::new(),
+            _ => Aligned::default(),
         };
-        v.clear();
-        v.resize(len, 0);
+        v.reset(len);
         v
     }
 
@@ -224,7 +225,10 @@ impl PackedWeight {
         let data = std::mem::replace(&mut self.data, Data::WeightT(Vec::new()));
         self.data = match self.path {
             KernelPath::Fp32Faer => {
-                let mut v = take_f32(data);
+                let mut v = match data {
+                    Data::WeightT(v) => v,
+                    _ => Vec::new(),
+                };
                 v.clear();
                 v.resize(k * n, 0.0);
                 for p in 0..k {
@@ -235,9 +239,11 @@ impl PackedWeight {
                 Data::WeightT(v)
             }
             KernelPath::Fp32Avx512 => {
-                let mut v = take_f32(data);
-                v.clear();
-                v.resize(np * k, 0.0);
+                let mut v = match data {
+                    Data::F32(v) => v,
+                    _ => Aligned::default(),
+                };
+                v.reset(np * k);
                 for j in 0..n {
                     let base = (j / 16) * k * 16 + j % 16;
                     for p in 0..k {
@@ -250,10 +256,9 @@ impl PackedWeight {
                 let kp = round_up(k, KB);
                 let mut v = match data {
                     Data::Bf16(v) => v,
-                    _ => Vec::new(),
+                    _ => Aligned::default(),
                 };
-                v.clear();
-                v.resize(np * kp, 0);
+                v.reset(np * kp);
                 for j in 0..n {
                     let base = (j / 16) * kp * 16 + (j % 16) * 2;
                     for p in 0..k {
@@ -297,13 +302,6 @@ fn vector_packing() {
         avx512::bf16_available(),
         "bf16 packing needs AVX-512F/BW/BF16 on this CPU"
     );
-}
-
-fn take_f32(data: Data) -> Vec<f32> {
-    match data {
-        Data::WeightT(v) | Data::F32(v) => v,
-        Data::Bf16(_) => Vec::new(),
-    }
 }
 
 thread_local! {
