@@ -19,6 +19,12 @@ batch of 8; its peak RSS (VmHWM, interpreter and imports included) is reported
 (``--no-memory`` skips it).
 
     python benches/encoder.py [--threads 2] [--repeats 10] [--batches 1,8] [--no-memory]
+                              [--runtimes NAME ...]
+
+``--runtimes`` times a subset (transformers still runs once, as the accuracy
+reference). On a CPU without AVX512-BF16, OpenVINO emulates bf16 at a small
+fraction of its f32 speed, and zerotouch bf16 falls back to fp32: leave both out
+there.
 
 Build the extension in release mode first (``maturin develop --release``).
 """
@@ -153,6 +159,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--batches", default="1,8")
     parser.add_argument("--no-memory", action="store_true")
+    parser.add_argument("--runtimes", nargs="+", default=list(RUNTIMES), choices=RUNTIMES)
     parser.add_argument("--child", help=argparse.SUPPRESS)
     parser.add_argument("--dir", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -169,12 +176,15 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="zt-encoder-bench-"))
     model = make_model(tmp / "vits14")
     export_onnx(model, tmp / "vits14.onnx")
-    runtimes = {name: build(name, tmp, threads, model) for name in RUNTIMES}
+    names = [name for name in RUNTIMES if name in args.runtimes]
+    runtimes = {name: build(name, tmp, threads, model) for name in names}
+    ours = [name for name in names if name.startswith("zerotouch")]
     rng = np.random.default_rng(0)
 
     # Accuracy against transformers, relative Frobenius norm per image (max over images).
     x = rng.standard_normal((2, 3, 224, 224)).astype(np.float32)
-    ref = runtimes["transformers eager"](x)
+    reference = runtimes.get("transformers eager") or build("transformers eager", tmp, threads, model)
+    ref = reference(x)
     print(f"CPU kernels: zerotouch bf16 on {zerotouch.VisualEncoder.load(tmp / 'vits14', precision='bf16').kernel}")
     print("accuracy against transformers (tokens, max over 2 images):")
     for name, fn in runtimes.items():
@@ -191,7 +201,7 @@ def main() -> None:
     image = rng.integers(0, 256, (224, 224, 3), dtype=np.uint8)
     gravity = np.array([0, 0, -1], np.float32)
     e2e: dict[str, Callable[[], Any]] = {}
-    for precision in ("fp32", "bf16"):
+    for precision in [name.split()[-1] for name in ours]:
         zt = zerotouch.ZeroTouch.load(
             tmp / "vits14", decoder_path, num_threads=threads, precision=precision
         )
@@ -223,13 +233,13 @@ def main() -> None:
         f"({args.repeats} interleaved rounds)\n"
     )
     cols = [f"batch {b}" for b in batches]
-    cols += [f"zt fp32 speed-up b{b}" for b in batches] + [f"zt bf16 speed-up b{b}" for b in batches]
+    cols += [f"zt {zt.split()[-1]} speed-up b{b}" for zt in ours for b in batches]
     print("| runtime | " + " | ".join(cols) + " |")
     print("|---|" + "---:|" * len(cols))
-    for name in list(RUNTIMES) + list(e2e):
+    for name in names + list(e2e):
         times = [med.get((name, b)) for b in batches]
         cells = [f"{t:.1f}" if t is not None else "" for t in times]
-        for zt in ("zerotouch fp32", "zerotouch bf16"):
+        for zt in ours:
             for b, t in zip(batches, times):
                 cells.append(f"{t / med[(zt, b)]:.2f}x" if t is not None and not name.startswith("ZeroTouch") else "")
         print(f"| {name} | " + " | ".join(cells) + " |")
@@ -239,7 +249,7 @@ def main() -> None:
     if not args.no_memory:
         print(f"\nPeak RSS, one process per runtime: load + one batch of 8, {threads} thread(s)\n")
         print("| runtime | peak RSS (MB) |\n|---|---:|")
-        for name in RUNTIMES:
+        for name in names:
             out = subprocess.run(
                 [sys.executable, __file__, "--child", name, "--dir", str(tmp), "--threads", str(threads)],
                 check=True,
