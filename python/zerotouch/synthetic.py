@@ -67,6 +67,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from zerotouch._checks import fraction
 from zerotouch.errors import InvalidInputError
 
 __all__ = [
@@ -205,13 +206,6 @@ class SyntheticEpisodes:
         return np.asarray(self.split == split)
 
 
-def _check_fraction(name: str, value: float) -> float:
-    value = float(value)
-    if not (math.isfinite(value) and 0.0 <= value <= 1.0):
-        raise InvalidInputError(f"{name}: expected a fraction in [0, 1], found {value}")
-    return value
-
-
 def generate_episodes(
     n_episodes: int = 64,
     *,
@@ -248,7 +242,7 @@ def generate_episodes(
     if int(n_episodes) < 1:
         raise InvalidInputError(f"n_episodes: expected >= 1, found {n_episodes}")
     n_ep = int(n_episodes)
-    unsuccessful_fraction = _check_fraction("unsuccessful_fraction", unsuccessful_fraction)
+    unsuccessful_fraction = fraction("unsuccessful_fraction", unsuccessful_fraction)
     rates_choice = np.asarray(sample_rates, dtype=np.float64)
     if rates_choice.ndim != 1 or rates_choice.size == 0 or not np.all(rates_choice >= 5.0):
         raise InvalidInputError(f"sample_rates: expected rates >= 5 Hz, found {list(rates_choice)}")
@@ -529,7 +523,7 @@ def simulate_predictions(
         if levels not in PAPER_LEVELS:
             raise InvalidInputError(f"levels: expected one of {sorted(PAPER_LEVELS)}, found {levels!r}")
         levels = PAPER_LEVELS[levels]
-    share = _check_fraction("episode_share", episode_share)
+    share = fraction("episode_share", episode_share)
     if not levels.fstar_mae > abs(levels.fstar_signed):
         raise InvalidInputError(
             f"levels: expected fstar_mae > |fstar_signed|, found {levels.fstar_mae} and {levels.fstar_signed}"

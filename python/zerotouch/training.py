@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from zerotouch._checks import fraction
 from zerotouch.datasets.lerobot import GraspDataset
 
 __all__ = [
@@ -172,12 +173,8 @@ class TrainConfig:
     threads: int = 2
 
     def __post_init__(self) -> None:
-        j = self.gripper_jitter
-        if isinstance(j, bool) or not isinstance(j, (int, float)) or not 0.0 <= float(j) <= 1.0:
-            raise ValueError(f"gripper_jitter: expected a number in [0, 1] (closure units), found {j!r}")
-        q = self.fstar_safety
-        if isinstance(q, bool) or not isinstance(q, (int, float)) or not 0.0 < float(q) < 1.0:
-            raise ValueError(f"fstar_safety: expected a number in (0, 1), found {q!r}")
+        fraction("gripper_jitter", self.gripper_jitter)
+        fraction("fstar_safety", self.fstar_safety, open_interval=True)
 
     def decoder_config(self, visual_dim: int) -> Any:
         """The :class:`zerotouch.nn.DecoderConfig` of this run."""

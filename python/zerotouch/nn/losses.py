@@ -28,6 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from zerotouch._checks import fraction
 from zerotouch.errors import InvalidInputError
 from zerotouch.nn.model import DecoderOutput, ZeroTouchDecoder
 
@@ -153,8 +154,7 @@ def fstar_loss(
     Raises:
         zerotouch.InvalidInputError: a mis-shaped input, or ``safety`` outside (0, 1).
     """
-    if isinstance(safety, bool) or not isinstance(safety, (int, float)) or not 0.0 < float(safety) < 1.0:
-        raise InvalidInputError(f"safety: expected a number in (0, 1), found {safety!r}")
+    fraction("safety", safety, open_interval=True)
     b = tuple(fstar_norm.shape)
     _check_shape(fstar, b, "fstar")
     _check_shape(mask, b, "fstar_mask")
