@@ -491,7 +491,7 @@ def record_firm_episode(
         ``(frames, meta)``, or ``None`` when the object's limit leaves no room
         above the demonstration.
     """
-    from zerotouch.sim.reference import _demo_trial
+    from zerotouch.sim.reference import demo_trial
 
     config = config or GeneratorConfig()
     trial = _trial(spec, config)
@@ -503,7 +503,7 @@ def record_firm_episode(
     target = -(lo + u * (hi - lo))
     rec = _TickRecorder(config)
     try:
-        result = _demo_trial(trial, target, config.protocol, config.search, rec)
+        result = demo_trial(trial, target, config.protocol, config.search, rec)
     finally:
         rec.close()
     extra = {k: demo_meta[k] for k in ("fstar_ref", "demo_target", "required_force", "search_trials")}

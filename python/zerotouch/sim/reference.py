@@ -110,7 +110,7 @@ def find_reference(
     results: dict[float, TrialResult] = {}
 
     def attempt(target: float) -> TrialResult:
-        r = _demo_trial(trial, target, spec, search)
+        r = demo_trial(trial, target, spec, search)
         tried.append((target, r.outcome))
         results[target] = r
         return r
@@ -144,14 +144,31 @@ def find_reference(
     return Reference(fstar, reason, success, tried, demo)
 
 
-def _demo_trial(
+def demo_trial(
     trial: TrialConfig,
     target: float,
     spec: ProtocolSpec,
     search: ReferenceSpec,
     on_tick: Callable[[GraspEnv, dict[str, Any], float, str], None] | None = None,
 ) -> TrialResult:
-    """One attempt of the search: close with the true force to ``target``."""
+    """One attempt of the reference search: close with the true force to ``target``.
+
+    The closure is the ZeroTouch rule on the true ``Fz`` with the fixed target
+    ``target`` (N, negative), in the search's increments, judged with the search's
+    "no observable slip" tolerance. The search's attempts, its replayed
+    demonstration and the dataset generator's firm episodes are all this trial.
+
+    Args:
+        trial: the configuration.
+        target: the closure's force target, N (compression negative).
+        spec: the protocol parameters.
+        search: the search parameters (closing step, slip tolerance).
+        on_tick: ``on_tick(env, obs, command, phase)`` after every control tick
+            (see :func:`zerotouch.sim.protocol.run_trial`).
+
+    Returns:
+        The :class:`TrialResult` (with trace).
+    """
     method = ZeroTouchClosure(FixedForceEstimator(target), name="reference", step=search.step)
     return run_trial(trial, method, spec=spec, strict_slip=search.demo_slip, on_tick=on_tick)
 
@@ -189,7 +206,7 @@ def replay_demo(
     search = search or ReferenceSpec()
     if reference.demo is None or not math.isfinite(reference.demo_target):
         raise ValueError(f"reference: expected a successful demonstration, found {reference.reason!r}")
-    r = _demo_trial(trial, reference.demo_target, spec, search, on_tick)
+    r = demo_trial(trial, reference.demo_target, spec, search, on_tick)
     assert r.trace is not None and reference.demo.trace is not None
     if r.outcome != reference.demo.outcome or not np.array_equal(r.trace["fz"], reference.demo.trace["fz"]):
         raise RuntimeError(
