@@ -15,7 +15,9 @@ def test_example_model_quality_checks_pass(pytester: pytest.Pytester) -> None:
     baselines = sorted((EXAMPLE.parent / "baselines").rglob("*.json"))
     assert baselines, "the example's baseline snapshot is missing"
     before = {p: p.read_bytes() for p in baselines}
-    result = pytester.runpytest("-p", "no:cacheprovider", str(EXAMPLE))
+    # in a subprocess: an in-process run would drop the modules it imported (such as
+    # concurrent.futures.process) from sys.modules, breaking later process pools
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider", str(EXAMPLE))
     result.assert_outcomes(passed=2)
     result.stdout.fnmatch_lines([
         "*= zerotouch metric checks =*",
