@@ -144,7 +144,7 @@ def main() -> int:
     parser.add_argument("--gripper-jitter", type=float, default=0.08,
                         help="uniform offset (closure units) added to the training frames' gripper input "
                              "(zerotouch.training.TrainConfig.gripper_jitter; 0 for none)")
-    parser.add_argument("--fstar-safety", type=float, default=0.8,
+    parser.add_argument("--fstar-safety", type=float, default=0.9,
                         help="asymmetry of the F* loss (zerotouch.training.TrainConfig.fstar_safety; 0.5 for none)")
     parser.add_argument("--eval-every", type=int, default=6, help="validation passes per epoch (selection candidates)")
     parser.add_argument("--seed", type=int, default=0)
