@@ -25,11 +25,9 @@ def fraction(name: str, value: object, *, open_interval: bool = False) -> float:
         zerotouch.InvalidInputError: not a real number, not finite or out of range
             (a ``ValueError``).
     """
-    interval = "(0, 1)" if open_interval else "[0, 1]"
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise InvalidInputError(f"{name}: expected a number in {interval}, found {value!r}")
-    v = float(value)
-    inside = 0.0 < v < 1.0 if open_interval else 0.0 <= v <= 1.0
-    if not (math.isfinite(v) and inside):
+    real = isinstance(value, numbers.Real) and not isinstance(value, bool)
+    v = float(value) if real else math.nan  # type: ignore[arg-type]
+    if not (0.0 < v < 1.0 if open_interval else 0.0 <= v <= 1.0):  # NaN fails both
+        interval = "(0, 1)" if open_interval else "[0, 1]"
         raise InvalidInputError(f"{name}: expected a number in {interval}, found {value!r}")
     return v
