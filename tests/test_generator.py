@@ -44,8 +44,18 @@ def test_default_plan_follows_the_paper() -> None:
     assert test[0].trial().pose != make_trial("unseen_object", 0, seed=0).pose
     assert episode_specs(seed=0) == specs and episode_specs(seed=1) != specs
     # the training objects add variety; none of them is a benchmark condition's object
-    assert len({CATALOG[o].appearance for o in TRAINING_OBJECTS}) == len(TRAINING_OBJECTS)
     assert not set(TRAINING_OBJECTS) & {c.object for c in CONDITIONS.values()}
+    benchmark_looks = {CATALOG[c.object].appearance for c in CONDITIONS.values()}
+    assert not {CATALOG[o].appearance for o in TRAINING_OBJECTS} & benchmark_looks
+    # hidden-content variants: same look and geometry as one other training object,
+    # another mass; every other training object has a look of its own
+    looks = Counter(CATALOG[o].appearance for o in TRAINING_OBJECTS)
+    assert sorted(a for a, n in looks.items() if n > 1) == ["cup", "flask", "jar"]
+    assert len(looks) == len(TRAINING_OBJECTS) - 3
+    for base, variant in (("cup", "cup_filled"), ("jar", "jar_empty"), ("flask", "flask_empty")):
+        a, b = CATALOG[base], CATALOG[variant]
+        assert (a.shape, a.size, a.rgba, a.lying) == (b.shape, b.size, b.rgba, b.lying)
+        assert a.mass != b.mass
 
 
 def test_plan_rejects_bad_counts() -> None:
@@ -232,3 +242,34 @@ def test_generate_cli(tmp_path) -> None:
     ep = load_lerobot(tmp_path / "c").episodes
     assert float(ep["colour_r"][0]) == pytest.approx(gen.episode_colour(int(ep["trial_seed"][0]))[0])
     assert main(["generate", "--out", str(tmp_path / "h"), "--record-every", "3", "--no-progress"]) == 2
+
+
+def test_content_variants_are_opt_in(tmp_path, monkeypatch) -> None:
+    from zerotouch.cli import main
+    from zerotouch.sim.protocol import CONTENT_VARIANT_CONDITIONS
+
+    # the default plan has none; asking for them adds each after the training conditions
+    assert not {s.condition for s in episode_specs()} & set(CONTENT_VARIANT_CONDITIONS)
+    conds = [*TRAINING_CONDITIONS, *CONTENT_VARIANT_CONDITIONS]
+    specs = episode_specs(len(conds), 0, 0, train_conditions=conds)
+    assert [s.condition for s in specs] == conds
+    for key in CONTENT_VARIANT_CONDITIONS:
+        trial = make_trial(key, 0, seed=3)
+        base = CATALOG[trial.obj.name.split("_")[0]]
+        assert trial.obj.appearance == base.appearance and trial.obj.mass != pytest.approx(base.mass, rel=0.1)
+    with pytest.raises(ValueError, match="train_conditions"):
+        episode_specs(1, 0, 0, train_conditions=["content_shift"])
+
+    # the CLI flag passes exactly that plan to the generator
+    seen: list = []
+
+    def record(out, plan, config, **kwargs):
+        seen.append(plan)
+        raise ValueError("stop before recording")
+
+    monkeypatch.setattr(gen, "generate_dataset", record)
+    args = ["generate", "--out", str(tmp_path / "v"), "--train", str(len(conds)), "--validation", "0", "--test", "0"]
+    assert main([*args, "--content-variants", "--no-progress"]) == 2
+    assert main([*args, "--no-progress"]) == 2
+    assert seen[0] == specs
+    assert [s.condition for s in seen[1]] == [*TRAINING_CONDITIONS, *list(TRAINING_CONDITIONS)[:3]]

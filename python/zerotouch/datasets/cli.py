@@ -64,6 +64,9 @@ def add_subcommands(subparsers: Any) -> None:
     g.add_argument("--random-colours", action="store_true",
                    help="draw each train/validation object's colour at random per configuration (physics and labels "
                         "unchanged; the test split keeps the catalogue colours)")
+    g.add_argument("--content-variants", action="store_true",
+                   help="also train on the hidden-content variants of the cup, jar and flask (same look, another "
+                        "mass: zerotouch.sim.protocol.CONTENT_VARIANT_CONDITIONS)")
     g.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     g.set_defaults(func=_generate)
 
@@ -107,7 +110,12 @@ def _generate(args: argparse.Namespace) -> int:
     from zerotouch.datasets.generator import GeneratorConfig, episode_specs, generate_dataset
 
     try:
-        specs = episode_specs(args.train, args.validation, args.test, seed=args.seed)
+        from zerotouch.sim.protocol import CONTENT_VARIANT_CONDITIONS, TRAINING_CONDITIONS
+
+        conditions = list(TRAINING_CONDITIONS)
+        if args.content_variants:
+            conditions += list(CONTENT_VARIANT_CONDITIONS)
+        specs = episode_specs(args.train, args.validation, args.test, seed=args.seed, train_conditions=conditions)
         firm = ("train", "validation") if args.firm else ()
         colours = ("train", "validation") if args.random_colours else ()
         config = GeneratorConfig(

@@ -308,20 +308,22 @@ def episode_specs(
         n_test: test episodes (unseen can, off-centre bottle, filled bottle).
         seed: dataset seed.
         train_conditions: keys of :data:`zerotouch.sim.protocol.TRAINING_CONDITIONS`
-            (default all of them).
+            or :data:`zerotouch.sim.protocol.CONTENT_VARIANT_CONDITIONS` (default all of
+            ``TRAINING_CONDITIONS``).
 
     Returns:
         The specs in split order (train, validation, test).
     """
-    from zerotouch.sim.protocol import PAPER_CONDITIONS, TRAINING_CONDITIONS
+    from zerotouch.sim.protocol import CONTENT_VARIANT_CONDITIONS, PAPER_CONDITIONS, TRAINING_CONDITIONS
 
     counts = (_count("n_train", n_train), _count("n_validation", n_validation), _count("n_test", n_test))
     conds = list(TRAINING_CONDITIONS) if train_conditions is None else list(train_conditions)
     if not conds:
         raise ValueError("train_conditions: expected at least one condition, found none")
+    allowed = {**TRAINING_CONDITIONS, **CONTENT_VARIANT_CONDITIONS}
     for c in conds:
-        if c not in TRAINING_CONDITIONS:
-            raise ValueError(f"train_conditions: expected keys of {sorted(TRAINING_CONDITIONS)}, found {c!r}")
+        if c not in allowed:
+            raise ValueError(f"train_conditions: expected keys of {sorted(allowed)}, found {c!r}")
     specs: list[EpisodeSpec] = []
     for split, n in zip(SPLITS, counts):
         pool = list(PAPER_CONDITIONS) if split == "test" else conds

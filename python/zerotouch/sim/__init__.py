@@ -44,6 +44,7 @@ _EXPORTS = {
     "CONDITIONS": "protocol",
     "PAPER_CONDITIONS": "protocol",
     "TRAINING_CONDITIONS": "protocol",
+    "CONTENT_VARIANT_CONDITIONS": "protocol",
     "Condition": "protocol",
     "ProtocolSpec": "protocol",
     "TrialConfig": "protocol",

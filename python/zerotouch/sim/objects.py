@@ -287,13 +287,57 @@ FLASK = ObjectSpec(
 )
 """A heavy metal flask lying on its side."""
 
-TRAINING_OBJECTS = ("box_small", "box_heavy", "carton", "soap", "jar", "cup", "tube", "flask")
+# Hidden-content variants of three training containers: the same look (same
+# appearance, geometry and colour) with another content mass, as the filled bottle
+# is to the bottle. Opt-in training data (protocol.CONTENT_VARIANT_CONDITIONS,
+# `zerotouch generate --content-variants`): they show a model that an object's look
+# does not fix its weight, so that the asymmetric F* loss asks for the force that
+# holds most of an appearance's variants. None is a benchmark object or the bottle.
+CUP_FILLED = CUP.replace(name="cup_filled", mass=0.24, compression_limit=16.0)
+"""The paper cup holding 0.12 kg of coffee; the liquid stiffens its wall a little."""
+
+JAR_EMPTY = JAR.replace(name="jar_empty", mass=0.16)
+"""The glass jar, empty."""
+
+FLASK_EMPTY = FLASK.replace(name="flask_empty", mass=0.22)
+"""The metal flask, empty."""
+
+TRAINING_OBJECTS = (
+    "box_small",
+    "box_heavy",
+    "carton",
+    "soap",
+    "jar",
+    "cup",
+    "tube",
+    "flask",
+    "cup_filled",
+    "jar_empty",
+    "flask_empty",
+)
 """The catalogue objects only the dataset generator uses (never a benchmark
-condition's object)."""
+condition's object). The last three are hidden-content variants: each looks like
+one of the others (``cup``, ``jar``, ``flask``)."""
 
 CATALOG: dict[str, ObjectSpec] = {
     o.name: o
-    for o in (BOX, BOTTLE, BOTTLE_FILLED, CAN, BOX_SMALL, BOX_HEAVY, CARTON, SOAP, JAR, CUP, TUBE, FLASK)
+    for o in (
+        BOX,
+        BOTTLE,
+        BOTTLE_FILLED,
+        CAN,
+        BOX_SMALL,
+        BOX_HEAVY,
+        CARTON,
+        SOAP,
+        JAR,
+        CUP,
+        TUBE,
+        FLASK,
+        CUP_FILLED,
+        JAR_EMPTY,
+        FLASK_EMPTY,
+    )
 }
 """Every catalogue object by name."""
 

@@ -186,6 +186,21 @@ seen benchmark conditions plus the training-only objects
 grasps. None uses the can, the filled bottle or an off-centre bottle grasp. Their
 keys are accepted by :func:`make_trial`."""
 
+CONTENT_VARIANT_CONDITIONS: dict[str, Condition] = {
+    c.name: c
+    for c in (
+        Condition("seen_cup_filled", "Seen object (cup, filled)", "cup_filled", yaw_range=_ROUND),
+        Condition("seen_jar_empty", "Seen object (jar, empty)", "jar_empty", yaw_range=_ROUND),
+        Condition(
+            "seen_flask_empty", "Seen object (flask, empty)", "flask_empty", offset_range=(0.0, 0.01)
+        ),
+    )
+}
+"""Opt-in training conditions (``zerotouch generate --content-variants``): the
+hidden-content variants of the cup, the jar and the flask, which look exactly like
+them (:data:`zerotouch.sim.objects.TRAINING_OBJECTS`). Not in the default plan; their
+keys are accepted by :func:`make_trial` and as ``train_conditions``."""
+
 
 @dataclass(frozen=True)
 class TrialConfig:
@@ -254,16 +269,16 @@ def make_trial(condition: str | Condition, index: int, *, seed: int = 0) -> Tria
     return TrialConfig(cond.name, index, trial_seed, obj, pose, offset)
 
 
+_ALL_CONDITIONS: dict[str, Condition] = {**CONDITIONS, **TRAINING_CONDITIONS, **CONTENT_VARIANT_CONDITIONS}
+
+
 def _condition(condition: str | Condition) -> Condition:
     if isinstance(condition, Condition):
         return condition
     try:
-        return CONDITIONS[condition] if condition in CONDITIONS else TRAINING_CONDITIONS[condition]
+        return _ALL_CONDITIONS[condition]
     except KeyError:
-        raise ValueError(
-            f"condition: expected one of {sorted(set(CONDITIONS) | set(TRAINING_CONDITIONS))}, "
-            f"found {condition!r}"
-        ) from None
+        raise ValueError(f"condition: expected one of {sorted(_ALL_CONDITIONS)}, found {condition!r}") from None
 
 
 @dataclass
