@@ -10,6 +10,8 @@ and the test split is evaluated with the Rust encoder + decoder
     zerotouch generate --out data/world --random-colours --firm
     python scripts/train_bundled_model.py --dataset data/world [--out DIR]
     python scripts/train_bundled_model.py            # generates that dataset first
+    python scripts/train_bundled_model.py --content-variants   # ... with the opt-in
+                                                     # hidden-content training objects
 
 Writes ``DIR/encoder/`` (``Dinov2Model.save_pretrained``), ``DIR/decoder.safetensors``,
 ``DIR/ablation/<variant>.safetensors`` and ``DIR/training.json``. ``--compare`` also
@@ -129,6 +131,9 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--dataset", type=Path, default=None, help="LeRobot v3 grasp dataset (default: generate one)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    parser.add_argument("--content-variants", action="store_true",
+                        help="when generating the dataset, add the hidden-content training objects "
+                             "(zerotouch generate --content-variants)")
     parser.add_argument("--stage1-minutes", type=float, default=28.0, help="wall-time budget of the joint training")
     parser.add_argument("--stage2-minutes", type=float, default=12.0, help="wall-time budget of the five ablation variants together")
     parser.add_argument("--epochs", type=int, default=40, help="upper bound on stage-1 epochs")
@@ -155,6 +160,8 @@ def main() -> int:
     parser.add_argument("--bootstrap", type=int, default=2000)
     parser.add_argument("--no-eval", action="store_true", help="skip the Rust test-split evaluation")
     args = parser.parse_args()
+    if args.content_variants and args.dataset is not None:
+        parser.error("--content-variants: only when the script generates its dataset (give it to zerotouch generate)")
 
     import torch
 
@@ -164,11 +171,19 @@ def main() -> int:
     tmp = None
     root = args.dataset
     if root is None:
-        from zerotouch.datasets.generator import GeneratorConfig, generate_dataset
+        from zerotouch.datasets.generator import GeneratorConfig, episode_specs, generate_dataset
+        from zerotouch.sim.protocol import CONTENT_VARIANT_CONDITIONS, TRAINING_CONDITIONS
 
         tmp = Path(tempfile.mkdtemp(prefix="zerotouch-train-"))
         splits = ("train", "validation")
-        root = generate_dataset(tmp / "data", config=GeneratorConfig(colour_splits=splits, firm_splits=splits))
+        conditions = list(TRAINING_CONDITIONS)
+        if args.content_variants:
+            conditions += list(CONTENT_VARIANT_CONDITIONS)
+        root = generate_dataset(
+            tmp / "data",
+            episode_specs(train_conditions=conditions),
+            GeneratorConfig(colour_splits=splits, firm_splits=splits),
+        )
         timings["generate_dataset"] = round(time.perf_counter() - t_start, 1)
     try:
         t0 = time.perf_counter()
