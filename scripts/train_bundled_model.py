@@ -172,16 +172,13 @@ def main() -> int:
     root = args.dataset
     if root is None:
         from zerotouch.datasets.generator import GeneratorConfig, episode_specs, generate_dataset
-        from zerotouch.sim.protocol import CONTENT_VARIANT_CONDITIONS, TRAINING_CONDITIONS
+        from zerotouch.sim.protocol import training_condition_keys
 
         tmp = Path(tempfile.mkdtemp(prefix="zerotouch-train-"))
         splits = ("train", "validation")
-        conditions = list(TRAINING_CONDITIONS)
-        if args.content_variants:
-            conditions += list(CONTENT_VARIANT_CONDITIONS)
         root = generate_dataset(
             tmp / "data",
-            episode_specs(train_conditions=conditions),
+            episode_specs(train_conditions=training_condition_keys(content_variants=args.content_variants)),
             GeneratorConfig(colour_splits=splits, firm_splits=splits),
         )
         timings["generate_dataset"] = round(time.perf_counter() - t_start, 1)

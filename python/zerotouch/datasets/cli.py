@@ -110,11 +110,9 @@ def _generate(args: argparse.Namespace) -> int:
     from zerotouch.datasets.generator import GeneratorConfig, episode_specs, generate_dataset
 
     try:
-        from zerotouch.sim.protocol import CONTENT_VARIANT_CONDITIONS, TRAINING_CONDITIONS
+        from zerotouch.sim.protocol import training_condition_keys
 
-        conditions = list(TRAINING_CONDITIONS)
-        if args.content_variants:
-            conditions += list(CONTENT_VARIANT_CONDITIONS)
+        conditions = training_condition_keys(content_variants=args.content_variants)
         specs = episode_specs(args.train, args.validation, args.test, seed=args.seed, train_conditions=conditions)
         firm = ("train", "validation") if args.firm else ()
         colours = ("train", "validation") if args.random_colours else ()

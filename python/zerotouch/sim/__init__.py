@@ -45,6 +45,7 @@ _EXPORTS = {
     "PAPER_CONDITIONS": "protocol",
     "TRAINING_CONDITIONS": "protocol",
     "CONTENT_VARIANT_CONDITIONS": "protocol",
+    "training_condition_keys": "protocol",
     "Condition": "protocol",
     "ProtocolSpec": "protocol",
     "TrialConfig": "protocol",

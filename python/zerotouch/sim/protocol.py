@@ -202,6 +202,19 @@ them (:data:`zerotouch.sim.objects.TRAINING_OBJECTS`). Not in the default plan; 
 keys are accepted by :func:`make_trial` and as ``train_conditions``."""
 
 
+def training_condition_keys(*, content_variants: bool = False) -> list[str]:
+    """The training plan's condition keys, in round-robin order.
+
+    Args:
+        content_variants: append :data:`CONTENT_VARIANT_CONDITIONS` after
+            :data:`TRAINING_CONDITIONS`.
+
+    Returns:
+        The keys (``episode_specs(train_conditions=...)``).
+    """
+    return [*TRAINING_CONDITIONS, *(CONTENT_VARIANT_CONDITIONS if content_variants else ())]
+
+
 @dataclass(frozen=True)
 class TrialConfig:
     """Everything that defines one trial (shared by every method for pairing).
