@@ -152,3 +152,27 @@ print(os.environ["MUJOCO_GL"], img.shape, int(img.max() > 0), sum("switched" in 
         r = subprocess.run([sys.executable, "-c", code, mode], env=_headless_env(), capture_output=True, text=True, timeout=240)
         assert r.returncode == 0, r.stderr
         assert r.stdout.split() == ["egl", "(16,", "16,", "3)", "1", warned]
+
+
+def test_wrist_cameras_exit_quietly_after_another_library_terminates_egl() -> None:
+    # robosuite's EGL context registers eglTerminate on the shared display when it
+    # first renders, so at exit it runs before zerotouch's handler: the wrist
+    # renderers must not print "Exception ignored" tracebacks then.
+    code = """
+import atexit
+from zerotouch.sim.estimator import _WristCamera
+from zerotouch.sim.objects import get_object
+from zerotouch.sim.scene import GraspEnv, GraspPose
+envs = [GraspEnv(get_object("box")) for _ in range(2)]
+cameras = [_WristCamera(16) for _ in envs]
+for env, camera in zip(envs, cameras):
+    env.reset(GraspPose(position=(0.0, 0.0, 0.1)))
+    assert camera.render(env).shape == (16, 16, 3)
+import mujoco.egl
+atexit.register(mujoco.egl.EGL.eglTerminate, mujoco.egl.EGL_DISPLAY)  # as robosuite does, later
+print("rendered")
+"""
+    r = _run(code)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["rendered"]
+    assert "Exception ignored" not in r.stderr and "Traceback" not in r.stderr, r.stderr

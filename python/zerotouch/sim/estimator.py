@@ -106,8 +106,19 @@ _AT_EXIT = False
 
 
 def _close_cameras() -> None:
+    """Exit handler: close every open wrist renderer.
+
+    Another library's exit handler may run first and terminate the EGL display
+    that all of the process's contexts share (robosuite's EGL context registers
+    ``eglTerminate`` when it first renders, after this handler). The contexts go
+    with the display, so a renderer that can no longer close is forgotten instead:
+    nothing is left for its finalizers to free at interpreter shutdown.
+    """
     for camera in list(_CAMERAS):
-        camera.close()
+        try:
+            camera.close()
+        except Exception:
+            camera.forget()
 
 
 class _WristCamera:
@@ -143,6 +154,19 @@ class _WristCamera:
             self._renderer.close()
         self._renderer = None
         self._env = None
+
+    def forget(self) -> None:
+        """Drop the renderer without freeing its GL resources (their display is
+        gone), so that neither ``mujoco.Renderer.__del__`` nor its GL context's
+        finalizer tries again."""
+        renderer, self._renderer, self._env = self._renderer, None, None
+        if renderer is None:
+            return
+        gl = getattr(renderer, "_gl_context", None)
+        if gl is not None and hasattr(gl, "_context"):
+            gl._context = None
+        renderer._gl_context = None
+        renderer._mjr_context = None
 
 
 class RobotObservation:
