@@ -22,6 +22,7 @@ frozen) at the same decoder size and records both in ``training.json``.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import shutil
 import sys
@@ -240,7 +241,7 @@ def main() -> int:
                                batch_size=args.batch_size, eval_every=args.eval_every, threads=args.threads,
                                time_budget=60.0 * args.stage2_minutes * share[v] / sum(share.values()),
                                gripper_jitter=args.gripper_jitter, fstar_safety=args.fstar_safety)
-            r = train(tr_t, va_t, vcfg, log=lambda line, v=v: print("stage2", v, line, flush=True))
+            r = train(tr_t, va_t, vcfg, log=functools.partial(print, "stage2", v, flush=True))
             r.export(out / "ablation" / f"{v}.safetensors")
             tr_pred = predict_torch(r.model, tr_t)
             record["ablation"][v] = {"config": asdict(vcfg), "best_epoch": r.best_epoch, "steps": r.steps,
