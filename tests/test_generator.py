@@ -48,14 +48,14 @@ def test_default_plan_follows_the_paper() -> None:
     benchmark_looks = {CATALOG[c.object].appearance for c in CONDITIONS.values()}
     assert not {CATALOG[o].appearance for o in TRAINING_OBJECTS} & benchmark_looks
     # hidden-content variants: same look and geometry as one other training object,
-    # another mass; every other training object has a look of its own
+    # more mass; every other training object has a look of its own
     looks = Counter(CATALOG[o].appearance for o in TRAINING_OBJECTS)
-    assert sorted(a for a, n in looks.items() if n > 1) == ["cup", "flask", "jar"]
+    assert sorted(a for a, n in looks.items() if n > 1) == ["cup", "jar", "tube"]
     assert len(looks) == len(TRAINING_OBJECTS) - 3
-    for base, variant in (("cup", "cup_filled"), ("jar", "jar_empty"), ("flask", "flask_empty")):
+    for base, variant in (("cup", "cup_filled"), ("jar", "jar_filled"), ("tube", "tube_filled")):
         a, b = CATALOG[base], CATALOG[variant]
         assert (a.shape, a.size, a.rgba, a.lying) == (b.shape, b.size, b.rgba, b.lying)
-        assert a.mass != b.mass
+        assert b.mass > a.mass
 
 
 def test_plan_rejects_bad_counts() -> None:

@@ -65,7 +65,7 @@ def add_subcommands(subparsers: Any) -> None:
                    help="draw each train/validation object's colour at random per configuration (physics and labels "
                         "unchanged; the test split keeps the catalogue colours)")
     g.add_argument("--content-variants", action="store_true",
-                   help="also train on the hidden-content variants of the cup, jar and flask (same look, another "
+                   help="also train on the hidden-content variants of the cup, jar and tube (same look, more "
                         "mass: zerotouch.sim.protocol.CONTENT_VARIANT_CONDITIONS)")
     g.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     g.set_defaults(func=_generate)

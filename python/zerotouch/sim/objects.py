@@ -288,19 +288,19 @@ FLASK = ObjectSpec(
 """A heavy metal flask lying on its side."""
 
 # Hidden-content variants of three training containers: the same look (same
-# appearance, geometry and colour) with another content mass, as the filled bottle
-# is to the bottle. Opt-in training data (protocol.CONTENT_VARIANT_CONDITIONS,
+# appearance, geometry and colour) with more content mass, as the filled bottle is
+# to the bottle. Opt-in training data (protocol.CONTENT_VARIANT_CONDITIONS,
 # `zerotouch generate --content-variants`): they show a model that an object's look
 # does not fix its weight, so that the asymmetric F* loss asks for the force that
 # holds most of an appearance's variants. None is a benchmark object or the bottle.
 CUP_FILLED = CUP.replace(name="cup_filled", mass=0.24, compression_limit=16.0)
 """The paper cup holding 0.12 kg of coffee; the liquid stiffens its wall a little."""
 
-JAR_EMPTY = JAR.replace(name="jar_empty", mass=0.16)
-"""The glass jar, empty."""
+JAR_FILLED = JAR.replace(name="jar_filled", mass=0.48, compression_limit=44.0)
+"""The glass jar full of jam."""
 
-FLASK_EMPTY = FLASK.replace(name="flask_empty", mass=0.22)
-"""The metal flask, empty."""
+TUBE_FILLED = TUBE.replace(name="tube_filled", mass=0.26, compression_limit=17.0)
+"""The plastic tube full of cream, lying on its side."""
 
 TRAINING_OBJECTS = (
     "box_small",
@@ -312,12 +312,12 @@ TRAINING_OBJECTS = (
     "tube",
     "flask",
     "cup_filled",
-    "jar_empty",
-    "flask_empty",
+    "jar_filled",
+    "tube_filled",
 )
 """The catalogue objects only the dataset generator uses (never a benchmark
 condition's object). The last three are hidden-content variants: each looks like
-one of the others (``cup``, ``jar``, ``flask``)."""
+one of the others (``cup``, ``jar``, ``tube``) and weighs more."""
 
 CATALOG: dict[str, ObjectSpec] = {
     o.name: o
@@ -335,8 +335,8 @@ CATALOG: dict[str, ObjectSpec] = {
         TUBE,
         FLASK,
         CUP_FILLED,
-        JAR_EMPTY,
-        FLASK_EMPTY,
+        JAR_FILLED,
+        TUBE_FILLED,
     )
 }
 """Every catalogue object by name."""

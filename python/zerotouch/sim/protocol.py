@@ -190,16 +190,17 @@ CONTENT_VARIANT_CONDITIONS: dict[str, Condition] = {
     c.name: c
     for c in (
         Condition("seen_cup_filled", "Seen object (cup, filled)", "cup_filled", yaw_range=_ROUND),
-        Condition("seen_jar_empty", "Seen object (jar, empty)", "jar_empty", yaw_range=_ROUND),
+        Condition("seen_jar_filled", "Seen object (jar, filled)", "jar_filled", yaw_range=_ROUND),
         Condition(
-            "seen_flask_empty", "Seen object (flask, empty)", "flask_empty", offset_range=(0.0, 0.01)
+            "seen_tube_filled", "Seen object (tube, filled)", "tube_filled", offset_range=(0.0, 0.01)
         ),
     )
 }
 """Opt-in training conditions (``zerotouch generate --content-variants``): the
-hidden-content variants of the cup, the jar and the flask, which look exactly like
-them (:data:`zerotouch.sim.objects.TRAINING_OBJECTS`). Not in the default plan; their
-keys are accepted by :func:`make_trial` and as ``train_conditions``."""
+hidden-content variants of the cup, the jar and the tube, which look exactly like
+them and weigh more (:data:`zerotouch.sim.objects.TRAINING_OBJECTS`). Not in the
+default plan; their keys are accepted by :func:`make_trial` and as
+``train_conditions``."""
 
 
 def training_condition_keys(*, content_variants: bool = False) -> list[str]:
