@@ -7,10 +7,10 @@ checkpoints are selected on the validation split (``zerotouch.training.selection
 and the test split is evaluated with the Rust encoder + decoder
 (``zerotouch.report``, bootstrap intervals, overall and per shift).
 
-    zerotouch generate --out data/world --random-colours --firm
+    zerotouch generate --out data/world --random-colours --firm --content-variants
     python scripts/train_bundled_model.py --dataset data/world [--out DIR]
     python scripts/train_bundled_model.py            # generates that dataset first
-    python scripts/train_bundled_model.py --content-variants   # ... with the opt-in
+    python scripts/train_bundled_model.py --no-content-variants   # ... without the
                                                      # hidden-content training objects
 
 Writes ``DIR/encoder/`` (``Dinov2Model.save_pretrained``), ``DIR/decoder.safetensors``,
@@ -132,9 +132,9 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--dataset", type=Path, default=None, help="LeRobot v3 grasp dataset (default: generate one)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
-    parser.add_argument("--content-variants", action="store_true",
-                        help="when generating the dataset, add the hidden-content training objects "
-                             "(zerotouch generate --content-variants)")
+    parser.add_argument("--no-content-variants", dest="content_variants", action="store_false",
+                        help="when generating the dataset, leave out the hidden-content training objects "
+                             "(the bundled model's data has them: zerotouch generate --content-variants)")
     parser.add_argument("--stage1-minutes", type=float, default=28.0, help="wall-time budget of the joint training")
     parser.add_argument("--stage2-minutes", type=float, default=12.0, help="wall-time budget of the five ablation variants together")
     parser.add_argument("--epochs", type=int, default=40, help="upper bound on stage-1 epochs")
@@ -161,8 +161,9 @@ def main() -> int:
     parser.add_argument("--bootstrap", type=int, default=2000)
     parser.add_argument("--no-eval", action="store_true", help="skip the Rust test-split evaluation")
     args = parser.parse_args()
-    if args.content_variants and args.dataset is not None:
-        parser.error("--content-variants: only when the script generates its dataset (give it to zerotouch generate)")
+    if not args.content_variants and args.dataset is not None:
+        parser.error("--no-content-variants: only when the script generates its dataset (zerotouch generate "
+                     "adds the variants only with --content-variants)")
 
     import torch
 
