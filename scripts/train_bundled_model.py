@@ -152,6 +152,8 @@ def main() -> int:
                              "(zerotouch.training.TrainConfig.gripper_jitter; 0 for none)")
     parser.add_argument("--fstar-safety", type=float, default=0.9,
                         help="asymmetry of the F* loss (zerotouch.training.TrainConfig.fstar_safety; 0.5 for none)")
+    parser.add_argument("--pooled-weight", type=float, default=0.0,
+                        help="full only: weight of the pooled-readout loss (zerotouch.training.TrainConfig.pooled_weight)")
     parser.add_argument("--eval-every", type=int, default=6, help="validation passes per epoch (selection candidates)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
@@ -198,7 +200,8 @@ def main() -> int:
                                 num_attention_heads=args.heads)
         cfg = TrainConfig(variant="full", dim=args.dim, depth=args.depth, epochs=args.epochs, seed=args.seed, batch_size=args.batch_size,
                           eval_every=args.eval_every, threads=args.threads, time_budget=60.0 * args.stage1_minutes,
-                          gripper_jitter=args.gripper_jitter, fstar_safety=args.fstar_safety)
+                          gripper_jitter=args.gripper_jitter, fstar_safety=args.fstar_safety,
+                          pooled_weight=args.pooled_weight)
         record: dict[str, Any] = {
             "format": "zerotouch-model-folder", "version": 1,
             "command": " ".join(sys.argv),
@@ -241,7 +244,8 @@ def main() -> int:
             vcfg = TrainConfig(variant=v, dim=args.dim, depth=args.depth, epochs=args.stage2_epochs, seed=args.seed,
                                batch_size=args.batch_size, eval_every=args.eval_every, threads=args.threads,
                                time_budget=60.0 * args.stage2_minutes * share[v] / sum(share.values()),
-                               gripper_jitter=args.gripper_jitter, fstar_safety=args.fstar_safety)
+                               gripper_jitter=args.gripper_jitter, fstar_safety=args.fstar_safety,
+                               pooled_weight=args.pooled_weight)
             r = train(tr_t, va_t, vcfg, log=functools.partial(print, "stage2", v, flush=True))
             r.export(out / "ablation" / f"{v}.safetensors")
             tr_pred = predict_torch(r.model, tr_t)

@@ -393,16 +393,24 @@ def test_fstar_loss_safety_moves_the_minimiser_to_the_quantile() -> None:
         assert lo - 1e-6 <= best <= hi + 1e-6 and lo - 1e-6 <= q <= hi + 1e-6, (safety, best, q)
 
 
+def loss_targets(seed: int) -> dict[str, torch.Tensor]:
+    """Random targets of 3 frames for small("full") (grid 3 x 5); the third has no F*."""
+    gen = torch.Generator().manual_seed(seed)
+    return {
+        "wrench": torch.randn(3, 6, generator=gen),
+        "deformation": torch.randn(3, 3, 5, 3, generator=gen),
+        "contact": (torch.rand(3, 3, 5, generator=gen) > 0.5).float(),
+        "fstar": torch.tensor([-2.0, -3.0, float("nan")]),
+        "fstar_mask": torch.tensor([True, True, False]),
+    }
+
+
 def test_decoder_losses_weighted_total() -> None:
     c = small("full")
     model = randomize(ZeroTouchDecoder(c))
     out = model(*inputs(c))
-    gen = torch.Generator().manual_seed(5)
-    wrench = torch.randn(3, 6, generator=gen)
-    deformation = torch.randn(3, 3, 5, 3, generator=gen)
-    contact = (torch.rand(3, 3, 5, generator=gen) > 0.5).float()
-    fstar = torch.tensor([-2.0, -3.0, float("nan")])
-    mask = torch.tensor([True, True, False])
+    t = loss_targets(5)
+    wrench, deformation, contact, fstar, mask = (t[k] for k in ("wrench", "deformation", "contact", "fstar", "fstar_mask"))
     w = LossWeights(wrench=2.0, deformation=0.5, contact=0.25, fstar=3.0)
     total, terms = decoder_losses(model, out, wrench=wrench, deformation=deformation,
                                   contact=contact, fstar=fstar, fstar_mask=mask, weights=w)
@@ -420,6 +428,74 @@ def test_decoder_losses_weighted_total() -> None:
     m2 = ZeroTouchDecoder(small("attention_film"))
     _, terms2 = decoder_losses(m2, m2(*inputs(c)), wrench=wrench, deformation=deformation)
     assert set(terms2) == {"wrench"}
+
+
+def test_pooled_readout_reads_the_mean_of_the_query_tokens() -> None:
+    """full's training-only pooled readout: SPEC's latent and heads on the mean of
+    the G query tokens after the final norm (captured with a hook), and the
+    prediction itself unchanged."""
+    c = small("full")
+    model = randomize(ZeroTouchDecoder(c)).eval()
+    args = inputs(c)
+    seen: list[torch.Tensor] = []
+    hook = model.final_norm.register_forward_hook(lambda _m, _i, o: seen.append(o))
+    with torch.no_grad():
+        plain = model(*args)
+        out = model(*args, pooled_readout=True)
+    hook.remove()
+    assert plain.pooled_wrench_norm is None and plain.pooled_fstar_norm is None
+    torch.testing.assert_close(out.wrench, plain.wrench, rtol=0, atol=0)
+    torch.testing.assert_close(out.fstar, plain.fstar, rtol=0, atol=0)
+    g = c.grid[0] * c.grid[1]
+    x = seen[-1]
+    assert x.shape[1] == g + 1  # the queries, then the wrench token
+    u = x[:, :g].mean(dim=1)
+    pre = u @ model.latent.weight.T + model.latent.bias
+    z = 0.5 * pre * (1 + torch.erf(pre / math.sqrt(2.0)))
+    expect_w = z @ model.wrench_head.weight.T + model.wrench_head.bias
+    expect_f = (z @ model.fstar_head.weight.T + model.fstar_head.bias)[:, 0]
+    assert out.pooled_wrench_norm is not None and out.pooled_fstar_norm is not None
+    torch.testing.assert_close(out.pooled_wrench_norm, expect_w, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(out.pooled_fstar_norm, expect_f, rtol=1e-5, atol=1e-6)
+    # other variants already read the pooled tokens: nothing extra
+    tm = ZeroTouchDecoder(small("tactile_map"))
+    assert tm(*inputs(c), pooled_readout=True).pooled_wrench_norm is None
+
+
+def test_decoder_losses_pooled_term() -> None:
+    c = small("full")
+    model = randomize(ZeroTouchDecoder(c))
+    targets = loss_targets(6)
+    wrench, fstar, mask = targets["wrench"], targets["fstar"], targets["fstar_mask"]
+    out = model(*inputs(c), pooled_readout=True)
+    base = LossWeights(wrench=2.0, fstar=3.0, fstar_safety=0.8)
+    total0, _ = decoder_losses(model, out, weights=base, **targets)
+    w = LossWeights(wrench=2.0, fstar=3.0, fstar_safety=0.8, pooled=0.5)
+    total, terms = decoder_losses(model, out, weights=w, **targets)
+    assert out.pooled_wrench_norm is not None and out.pooled_fstar_norm is not None
+    nrm = model.norm
+    pw = wrench_loss(out.pooled_wrench_norm, wrench, nrm.wrench_mean, nrm.wrench_std)
+    pf = fstar_loss(out.pooled_fstar_norm, fstar, mask, nrm.fstar_mean, nrm.fstar_std, safety=0.8)
+    torch.testing.assert_close(terms["pooled_wrench"], pw)
+    torch.testing.assert_close(terms["pooled_fstar"], pf)
+    torch.testing.assert_close(total, total0 + 0.5 * (2 * pw + 3 * pf))
+    # the pooled term trains the query tokens through the shared heads
+    model.zero_grad()
+    (total - total0).backward()
+    assert model.queries.grad is not None and model.queries.grad.abs().sum() > 0
+    with pytest.raises(zerotouch.InvalidInputError, match="pooled_readout=True"):
+        decoder_losses(model, model(*inputs(c)), weights=w, **targets)
+
+
+def test_train_config_pooled_weight() -> None:
+    from zerotouch.training import TrainConfig
+
+    assert TrainConfig().pooled_weight == 0.0 and not TrainConfig().pooled_readout
+    assert TrainConfig(pooled_weight=0.3).pooled_readout
+    assert not TrainConfig(variant="tactile_map", pooled_weight=0.3).pooled_readout
+    for bad in (-0.1, 1.5, float("nan"), "0.3"):
+        with pytest.raises(zerotouch.InvalidInputError, match="pooled_weight"):
+            TrainConfig(pooled_weight=bad)  # type: ignore[arg-type]
 
 
 # --------------------------------------------------------------------- statistics

@@ -147,6 +147,12 @@ class TrainConfig:
             cannot tell grasps apart the model asks for the force that holds a
             fraction ``fstar_safety`` of them, not their median. The F* label itself
             (SPEC's) does not change, and neither do the offline metrics.
+        pooled_weight: ``full`` only, in [0, 1]: weight of the auxiliary loss on the
+            pooled readout (:class:`zerotouch.nn.LossWeights` ``pooled``): the
+            model's latent and heads also read the mean of the query tokens, as
+            ``tactile_map`` does, and are trained to give the same wrench and F*
+            from it. The exported model is SPEC's ``full`` (its wrench token
+            predicts); 0: none.
         seed: torch / shuffling seed.
         threads: torch intra-op threads.
     """
@@ -169,12 +175,19 @@ class TrainConfig:
     augment: bool = True
     gripper_jitter: float = 0.0
     fstar_safety: float = 0.5
+    pooled_weight: float = 0.0
     seed: int = 0
     threads: int = 2
 
     def __post_init__(self) -> None:
         fraction("gripper_jitter", self.gripper_jitter)
         fraction("fstar_safety", self.fstar_safety, open_interval=True)
+        fraction("pooled_weight", self.pooled_weight)
+
+    @property
+    def pooled_readout(self) -> bool:
+        """Whether training steps read the pooled readout (``pooled_weight`` on ``full``)."""
+        return self.pooled_weight > 0 and self.variant == "full"
 
     def decoder_config(self, visual_dim: int) -> Any:
         """The :class:`zerotouch.nn.DecoderConfig` of this run."""
@@ -560,7 +573,7 @@ def _loss_terms(model: Any, out: Any, data: TrainingData, idx: NDArray[np.int64]
     loss, terms = decoder_losses(
         model, out, wrench=t(data.wrench[idx]), deformation=t(data.deformation[idx]), contact=t(data.contact[idx]),
         fstar=t(np.nan_to_num(data.fstar[idx])), fstar_mask=t(data.fstar_mask[idx]),
-        weights=LossWeights(fstar=config.fstar_weight, fstar_safety=config.fstar_safety),
+        weights=LossWeights(fstar=config.fstar_weight, fstar_safety=config.fstar_safety, pooled=config.pooled_weight),
     )
     return loss, {k: float(v) for k, v in terms.items()}
 
@@ -611,7 +624,7 @@ def train(
         model.train()
         out = model(
             torch.from_numpy(vis[idx].astype(np.float32)), _gripper_input(train_data.gripper, idx, config, rng),
-            torch.from_numpy(train_data.gravity[idx]),
+            torch.from_numpy(train_data.gravity[idx]), pooled_readout=config.pooled_readout,
         )
         loss, terms = _loss_terms(model, out, train_data, idx, config)
         loss.backward()
@@ -669,7 +682,10 @@ def train_joint(
         model.train()
         img = _augment(images[idx], rng) if config.augment else images[idx]
         tokens = enc(pixel_values=pixel_values(img)).last_hidden_state[:, 1:]
-        out = model(tokens, _gripper_input(train_data.gripper, idx, config, rng), torch.from_numpy(train_data.gravity[idx]))
+        out = model(
+            tokens, _gripper_input(train_data.gripper, idx, config, rng), torch.from_numpy(train_data.gravity[idx]),
+            pooled_readout=config.pooled_readout,
+        )
         loss, terms = _loss_terms(model, out, train_data, idx, config)
         loss.backward()
         return terms

@@ -51,6 +51,13 @@ class LossWeights:
         wrench, deformation, contact, fstar: multipliers (>= 0).
         beta: smooth-L1 transition point, in normalized units.
         fstar_safety: asymmetry of the F* loss (see :func:`fstar_loss`); 0.5: none.
+        pooled: ``full`` only: weight of the wrench and F* terms of the pooled
+            readout (the same latent and heads on the mean of the query tokens,
+            ``tactile_map``'s readout; ``forward(..., pooled_readout=True)``),
+            added to the total with the ``wrench`` and ``fstar`` multipliers. It
+            asks the query tokens to carry the force themselves, as the dense head
+            already asks them to carry the contact. 0: none. Training only: the
+            model's prediction stays the wrench token's (SPEC).
     """
 
     wrench: float = 1.0
@@ -59,6 +66,7 @@ class LossWeights:
     fstar: float = 1.0
     beta: float = 1.0
     fstar_safety: float = 0.5
+    pooled: float = 0.0
 
 
 def _check_shape(t: Tensor, shape: tuple[int, ...], name: str) -> None:
@@ -235,8 +243,9 @@ def decoder_losses(
 
     Returns:
         ``(total, terms)``: the weighted scalar total and the unweighted terms by
-        name (``"wrench"``, ``"deformation"``, ``"contact"``, ``"fstar"``; only the
-        ones computed).
+        name (``"wrench"``, ``"deformation"``, ``"contact"``, ``"fstar"``, and with
+        ``weights.pooled`` ``"pooled_wrench"``, ``"pooled_fstar"``; only the ones
+        computed).
 
     Raises:
         zerotouch.InvalidInputError: a required target is missing or mis-shaped.
@@ -269,4 +278,22 @@ def decoder_losses(
             safety=w.fstar_safety,
         )
         total = total + w.fstar * terms["fstar"]
+    if w.pooled > 0 and model.config.variant == "full":
+        if output.pooled_wrench_norm is None or output.pooled_fstar_norm is None:
+            raise InvalidInputError(
+                "output: expected the pooled readout for LossWeights.pooled > 0 "
+                "(forward(..., pooled_readout=True)), found None"
+            )
+        terms["pooled_wrench"] = wrench_loss(
+            output.pooled_wrench_norm, wrench, nrm.wrench_mean, nrm.wrench_std, beta=w.beta
+        )
+        pooled_total = w.wrench * terms["pooled_wrench"]
+        if fstar is not None:
+            assert fstar_mask is not None  # checked above
+            terms["pooled_fstar"] = fstar_loss(
+                output.pooled_fstar_norm, fstar, fstar_mask, nrm.fstar_mean, nrm.fstar_std, beta=w.beta,
+                safety=w.fstar_safety,
+            )
+            pooled_total = pooled_total + w.fstar * terms["pooled_fstar"]
+        total = total + w.pooled * pooled_total
     return total, terms

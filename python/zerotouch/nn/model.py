@@ -41,6 +41,11 @@ class DecoderOutput:
         contact_logits: (B, gh, gw) pre-sigmoid contact, or None.
         wrench_norm: (B, 6) the wrench head's output before denormalization.
         fstar_norm: (B,) the F* head's output before denormalization.
+        pooled_wrench_norm, pooled_fstar_norm: ``full`` with ``pooled_readout=True``
+            only (else None): the same latent and heads applied to the mean of the
+            query tokens (``tactile_map``'s readout) instead of the wrench token,
+            for the training loss ``LossWeights.pooled``. Not part of the SPEC
+            forward: the prediction is always the wrench token's.
     """
 
     deformation: Tensor | None
@@ -52,6 +57,8 @@ class DecoderOutput:
     contact_logits: Tensor | None
     wrench_norm: Tensor
     fstar_norm: Tensor
+    pooled_wrench_norm: Tensor | None = None
+    pooled_fstar_norm: Tensor | None = None
 
 
 def multi_head_attention(
@@ -286,6 +293,7 @@ class ZeroTouchDecoder(nn.Module):
         gravity: Tensor,
         *,
         return_attention: bool = False,
+        pooled_readout: bool = False,
     ) -> DecoderOutput:
         """Run SPEC section 2.
 
@@ -296,6 +304,8 @@ class ZeroTouchDecoder(nn.Module):
             gravity: (B, 3) gravity direction in the gripper/TCP frame (any norm
                 >= 1e-6; it is normalized here).
             return_attention: also return the last block's cross-attention map.
+            pooled_readout: ``full`` only: also read the latent and heads from the
+                mean of the query tokens (``DecoderOutput.pooled_*``; training).
 
         Returns:
             A :class:`DecoderOutput`.
@@ -305,7 +315,9 @@ class ZeroTouchDecoder(nn.Module):
                 near-zero gravity vector (the message names the argument).
         """
         visual, gripper, gravity = self._check_inputs(visual, gripper, gravity)
-        return self.forward_unchecked(visual, gripper, gravity, return_attention=return_attention)
+        return self.forward_unchecked(
+            visual, gripper, gravity, return_attention=return_attention, pooled_readout=pooled_readout
+        )
 
     def forward_unchecked(
         self,
@@ -314,6 +326,7 @@ class ZeroTouchDecoder(nn.Module):
         gravity: Tensor,
         *,
         return_attention: bool = False,
+        pooled_readout: bool = False,
     ) -> DecoderOutput:
         """:meth:`forward` without input validation (no data-dependent branches,
         so it traces for ``torch.onnx.export`` / ``torch.jit.trace``).
@@ -323,6 +336,7 @@ class ZeroTouchDecoder(nn.Module):
             gripper: (B, S) gripper state (2-D).
             gravity: (B, 3) gravity direction, any non-zero norm.
             return_attention: also return the last block's cross-attention map.
+            pooled_readout: see :meth:`forward`.
 
         Returns:
             A :class:`DecoderOutput`.
@@ -333,6 +347,7 @@ class ZeroTouchDecoder(nn.Module):
         s = self.state_mlp(torch.cat([(gripper - nrm.state_mean) / nrm.state_std, g], dim=-1))
 
         deformation = contact = logits = attention = None
+        pooled_u: Tensor | None = None
         if c.is_attention:
             assert visual is not None
             d, b, cells = c.dim, gripper.shape[0], c.num_cells
@@ -356,6 +371,8 @@ class ZeroTouchDecoder(nn.Module):
                 logits = y[..., 3]
                 contact = torch.sigmoid(logits)
             u = x[:, cells] if c.variant == "full" else x[:, :cells].mean(dim=1)
+            if pooled_readout and c.variant == "full":
+                pooled_u = x[:, :cells].mean(dim=1)
         elif c.variant == "pooled_rgb":
             assert visual is not None
             u = torch.cat([self.vis_proj(visual).mean(dim=1), s], dim=-1)
@@ -365,6 +382,10 @@ class ZeroTouchDecoder(nn.Module):
         z = F.gelu(self.latent(u))
         wrench_norm = self.wrench_head(z)
         fstar_norm = self.fstar_head(z)[:, 0]
+        pooled_wrench = pooled_fstar = None
+        if pooled_u is not None:
+            zp = F.gelu(self.latent(pooled_u))
+            pooled_wrench, pooled_fstar = self.wrench_head(zp), self.fstar_head(zp)[:, 0]
         return DecoderOutput(
             deformation=deformation,
             contact=contact,
@@ -375,6 +396,8 @@ class ZeroTouchDecoder(nn.Module):
             contact_logits=logits,
             wrench_norm=wrench_norm,
             fstar_norm=fstar_norm,
+            pooled_wrench_norm=pooled_wrench,
+            pooled_fstar_norm=pooled_fstar,
         )
 
     # ------------------------------------------------------------------ stats & I/O
