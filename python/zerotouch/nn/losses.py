@@ -252,10 +252,26 @@ def decoder_losses(
     """
     w = LossWeights() if weights is None else weights
     nrm = model.norm
-    terms: dict[str, Tensor] = {
-        "wrench": wrench_loss(output.wrench_norm, wrench, nrm.wrench_mean, nrm.wrench_std, beta=w.beta)
-    }
-    total = w.wrench * terms["wrench"]
+    if fstar is not None and fstar_mask is None:
+        raise InvalidInputError(
+            "fstar_mask: expected the frames that supervise F* (pre-contact), found None"
+        )
+    terms: dict[str, Tensor] = {}
+
+    def readout(prefix: str, wrench_norm: Tensor, fstar_norm: Tensor) -> Tensor:
+        """The weighted wrench (and F*) terms of one readout, recorded in ``terms``."""
+        terms[prefix + "wrench"] = wrench_loss(wrench_norm, wrench, nrm.wrench_mean, nrm.wrench_std, beta=w.beta)
+        part = w.wrench * terms[prefix + "wrench"]
+        if fstar is not None:
+            assert fstar_mask is not None  # checked above
+            terms[prefix + "fstar"] = fstar_loss(
+                fstar_norm, fstar, fstar_mask, nrm.fstar_mean, nrm.fstar_std, beta=w.beta,
+                safety=w.fstar_safety,
+            )
+            part = part + w.fstar * terms[prefix + "fstar"]
+        return part
+
+    total = readout("", output.wrench_norm, output.fstar_norm)
     if model.config.is_dense:
         if deformation is None or contact is None:
             missing = "deformation" if deformation is None else "contact"
@@ -268,32 +284,11 @@ def decoder_losses(
         )
         terms["contact"] = contact_loss(output.contact_logits, contact)
         total = total + w.deformation * terms["deformation"] + w.contact * terms["contact"]
-    if fstar is not None:
-        if fstar_mask is None:
-            raise InvalidInputError(
-                "fstar_mask: expected the frames that supervise F* (pre-contact), found None"
-            )
-        terms["fstar"] = fstar_loss(
-            output.fstar_norm, fstar, fstar_mask, nrm.fstar_mean, nrm.fstar_std, beta=w.beta,
-            safety=w.fstar_safety,
-        )
-        total = total + w.fstar * terms["fstar"]
     if w.pooled > 0 and model.config.variant == "full":
         if output.pooled_wrench_norm is None or output.pooled_fstar_norm is None:
             raise InvalidInputError(
                 "output: expected the pooled readout for LossWeights.pooled > 0 "
                 "(forward(..., pooled_readout=True)), found None"
             )
-        terms["pooled_wrench"] = wrench_loss(
-            output.pooled_wrench_norm, wrench, nrm.wrench_mean, nrm.wrench_std, beta=w.beta
-        )
-        pooled_total = w.wrench * terms["pooled_wrench"]
-        if fstar is not None:
-            assert fstar_mask is not None  # checked above
-            terms["pooled_fstar"] = fstar_loss(
-                output.pooled_fstar_norm, fstar, fstar_mask, nrm.fstar_mean, nrm.fstar_std, beta=w.beta,
-                safety=w.fstar_safety,
-            )
-            pooled_total = pooled_total + w.fstar * terms["pooled_fstar"]
-        total = total + w.pooled * pooled_total
+        total = total + w.pooled * readout("pooled_", output.pooled_wrench_norm, output.pooled_fstar_norm)
     return total, terms

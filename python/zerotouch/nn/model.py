@@ -379,13 +379,10 @@ class ZeroTouchDecoder(nn.Module):
         else:
             u = s
 
-        z = F.gelu(self.latent(u))
-        wrench_norm = self.wrench_head(z)
-        fstar_norm = self.fstar_head(z)[:, 0]
+        z, wrench_norm, fstar_norm = self._readout(u)
         pooled_wrench = pooled_fstar = None
         if pooled_u is not None:
-            zp = F.gelu(self.latent(pooled_u))
-            pooled_wrench, pooled_fstar = self.wrench_head(zp), self.fstar_head(zp)[:, 0]
+            _, pooled_wrench, pooled_fstar = self._readout(pooled_u)
         return DecoderOutput(
             deformation=deformation,
             contact=contact,
@@ -399,6 +396,11 @@ class ZeroTouchDecoder(nn.Module):
             pooled_wrench_norm=pooled_wrench,
             pooled_fstar_norm=pooled_fstar,
         )
+
+    def _readout(self, u: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """SPEC's latent and heads on ``u``: ``(z, wrench_norm, fstar_norm)``."""
+        z = F.gelu(self.latent(u))
+        return z, self.wrench_head(z), self.fstar_head(z)[:, 0]
 
     # ------------------------------------------------------------------ stats & I/O
     def set_normalization(self, stats: NormalizationStats) -> None:
