@@ -133,7 +133,10 @@ def test_lerobot_dataset_with_robotiq85(tmp_path) -> None:
     from zerotouch.datasets import load_lerobot
     from zerotouch.robosuite import RobosuiteProtocol, generate_robosuite_dataset
 
-    short = RobosuiteProtocol(hold_time=0.5, approach_ticks=30, lift_ticks=15)
+    # Shorter approach and hold, the protocol's own lift (25 ticks): a 15-tick lift
+    # jerks the cube 1.0-1.2 cm in the Robotiq's soft (kp 20) fingers on some CPUs,
+    # just past the 1 cm slip limit, while 25 ticks keep it at 0.3-0.8 cm.
+    short = RobosuiteProtocol(hold_time=0.5, approach_ticks=30)
     root = generate_robosuite_dataset(tmp_path / "ds", {"train": 1}, conditions=["lift"], gripper="Robotiq85Gripper",
                                       image_size=32, protocol=short, progress=False)
     ds = load_lerobot(root)
@@ -147,3 +150,4 @@ def test_lerobot_dataset_with_robotiq85(tmp_path) -> None:
     assert images.shape[1:] == (32, 32, 3) and images.dtype == np.uint8 and images.std() > 1.0
     assert ds.episode_values("gripper")[0] == "Robotiq85Gripper"
     assert bool(ds.episode_values("success")[0])
+    assert ds.episode_values("lifted")[0] > 0.6 * short.lift_height  # off the table, not dragged
