@@ -50,7 +50,7 @@ def vit_s(tmp_path_factory: pytest.TempPathFactory) -> tuple[object, pathlib.Pat
 def test_fp32_is_the_default(vit_s: tuple[object, pathlib.Path]) -> None:
     _, folder = vit_s
     enc = zerotouch.VisualEncoder.load(folder, num_threads=1)
-    assert enc.precision == "fp32" and enc.kernel in {"fp32-avx512", "fp32-faer"}
+    assert enc.precision == "fp32" and enc.kernel in {"fp32-avx512", "fp32-avx2", "fp32-faer"}
     assert enc.kernel in repr(enc)
 
 

@@ -1,11 +1,13 @@
 //! GEMM and attention kernels for `y = x W^T + b` on row-major `f32` slices,
 //! with the weights packed once (at load time) for the kernel in use.
 //!
-//! Four paths, chosen at run time from what the CPU and the OS support:
+//! Five paths, chosen at run time from what the CPU and the OS support:
 //!
 //! - `"amx-bf16"`: AMX tiles (`tdpbf16ps`), bf16 operands, fp32 accumulation;
 //! - `"avx512-bf16"`: `vdpbf16ps`, bf16 operands, fp32 accumulation;
 //! - `"fp32-avx512"`: an AVX-512 FMA register-blocked kernel;
+//! - `"fp32-avx2"`: an AVX2 + FMA register-blocked kernel (the fp32 default
+//!   on CPUs without AVX-512), on the same weight panels;
 //! - `"fp32-faer"`: faer's GEMM (every CPU).
 //!
 //! In the bf16 paths the weights are rounded to bf16 once (round to nearest
@@ -19,6 +21,7 @@
 mod aligned;
 pub(crate) mod amx;
 mod attention;
+mod avx2;
 mod avx512;
 mod bf16;
 mod pack;
@@ -70,15 +73,17 @@ pub enum KernelPath {
     AmxBf16,
     Avx512Bf16,
     Fp32Avx512,
+    Fp32Avx2,
     Fp32Faer,
 }
 
 impl KernelPath {
     /// Every path, fastest first.
-    pub const ALL: [KernelPath; 4] = [
+    pub const ALL: [KernelPath; 5] = [
         KernelPath::AmxBf16,
         KernelPath::Avx512Bf16,
         KernelPath::Fp32Avx512,
+        KernelPath::Fp32Avx2,
         KernelPath::Fp32Faer,
     ];
 
@@ -88,6 +93,7 @@ impl KernelPath {
             KernelPath::AmxBf16 => "amx-bf16",
             KernelPath::Avx512Bf16 => "avx512-bf16",
             KernelPath::Fp32Avx512 => "fp32-avx512",
+            KernelPath::Fp32Avx2 => "fp32-avx2",
             KernelPath::Fp32Faer => "fp32-faer",
         }
     }
@@ -108,6 +114,7 @@ impl KernelPath {
             KernelPath::AmxBf16 => amx::available(),
             KernelPath::Avx512Bf16 => avx512::bf16_available(),
             KernelPath::Fp32Avx512 => avx512::f32_available(),
+            KernelPath::Fp32Avx2 => avx2::f32_available(),
             KernelPath::Fp32Faer => true,
         }
     }
@@ -122,9 +129,16 @@ impl KernelPath {
                 }
             }
         }
-        // fp32: faer. The AVX-512 fp32 kernel ties it over the whole decoder
-        // (0.95-1.07x, `examples/decoder_paths.rs`), so it is not the default.
-        (KernelPath::Fp32Faer, precision == Precision::Bf16)
+        // fp32: faer, except on AVX2 CPUs without AVX-512, where the AVX2
+        // kernel is 1.03-1.08x faster over the whole decoder on a Zen 3
+        // (`examples/decoder_paths.rs`). The AVX-512 fp32 kernel ties faer
+        // over the decoder (0.95-1.07x), so it is not the default.
+        let fp32 = if KernelPath::Fp32Avx2.available() && !KernelPath::Fp32Avx512.available() {
+            KernelPath::Fp32Avx2
+        } else {
+            KernelPath::Fp32Faer
+        };
+        (fp32, precision == Precision::Bf16)
     }
 }
 

@@ -3,7 +3,7 @@
 //! Layouts, for `W` with `n` outputs and `k` inputs (`y = x W^T`):
 //!
 //! - fp32-faer: `W^T` row-major (`k x n`).
-//! - fp32-avx512: `np = round_up(n, 32)` columns cut into 16-wide panels, each
+//! - fp32-avx512 and fp32-avx2: `np = round_up(n, 32)` columns cut into 16-wide panels, each
 //!   panel `k x 16` row-major: `data[(j / 16) * k * 16 + p * 16 + j % 16] = W[j, p]`.
 //! - bf16 (both AMX and AVX512-BF16): `kp = round_up(k, 32)`, `np` as above;
 //!   16-wide panels of `kp / 2` rows of 16 (input pair) values:
@@ -20,7 +20,7 @@ use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
 use super::aligned::Aligned;
-use super::{amx, avx512, bf16, Gemm, KernelPath};
+use super::{amx, avx2, avx512, bf16, Gemm, KernelPath};
 
 pub(crate) const NR: usize = 32;
 pub(crate) const KB: usize = 32;
@@ -238,7 +238,7 @@ impl PackedWeight {
                 }
                 Data::WeightT(v)
             }
-            KernelPath::Fp32Avx512 => {
+            KernelPath::Fp32Avx512 | KernelPath::Fp32Avx2 => {
                 let mut v = match data {
                     Data::F32(v) => v,
                     _ => Aligned::default(),
@@ -321,6 +321,13 @@ pub(crate) fn run(w: &PackedWeight, g: Gemm<'_>, out: &mut [f32]) {
     let (k, n, m) = (w.k, w.n, g.m);
     match &w.data {
         Data::WeightT(wt) => faer_gemm(wt, k, n, g, out),
+        Data::F32(panels) if w.path == KernelPath::Fp32Avx2 => {
+            assert!(avx2::f32_available());
+            // SAFETY: the CPU supports AVX2 and FMA (asserted); `gemm` checked
+            // the shapes of `x`, `out` and `bias` against `k`, `n`, `m`, and
+            // the panels were packed for exactly `k` x `round_up(n, 32)`.
+            unsafe { avx2::gemm_f32(panels, k, n, g, out) }
+        }
         Data::F32(panels) => {
             assert!(avx512::f32_available());
             // SAFETY: the CPU supports AVX-512F (asserted); `gemm` checked the

@@ -147,6 +147,21 @@ fn gemm_at_the_decoder_shapes_and_m_1() {
 }
 
 #[test]
+fn gemm_over_several_input_slices() {
+    // More inputs than one slice of the blocked kernels (the AVX2 kernel sums
+    // 256 inputs at a time; the later slices add to `out`, the bias once),
+    // with a scale, strides and both output modes.
+    for path in paths() {
+        for (m, n, k) in [(13, 40, 300), (7, 17, 513), (100, 33, 257), (97, 16, 768)] {
+            for accumulate in [false, true] {
+                check_case(path, m, n, k, 1, 2, -1.5, true, accumulate, 5);
+                check_case(path, m, n, k, 0, 0, 0.5, false, accumulate, 6);
+            }
+        }
+    }
+}
+
+#[test]
 fn bf16_paths_agree_with_each_other_and_with_fp32() {
     let (m, n, k) = (75, 97, 300);
     let x = data(m * k, 11);
@@ -204,6 +219,13 @@ fn this_cpu_runs_amx_when_it_advertises_it() {
     }
     let (fp32, fell_back) = KernelPath::select(Precision::Fp32);
     assert!(!fp32.is_bf16() && !fell_back);
+    // fp32 runs the AVX2 kernel exactly on CPUs with AVX2 and FMA but no AVX-512F.
+    let flag =
+        |f: &str| cpuinfo.contains(&format!(" {f} ")) || cpuinfo.contains(&format!(" {f}\n"));
+    let avx2_only = flag("avx2") && flag("fma") && !flag("avx512f");
+    if !cpuinfo.is_empty() {
+        assert_eq!(fp32 == KernelPath::Fp32Avx2, avx2_only, "fp32 path {fp32}");
+    }
 }
 
 #[test]

@@ -87,7 +87,8 @@ impl ContactDecoder {
         self.model.set_kernel(path);
     }
 
-    /// The kernel path in use (`"fp32-faer"` for a freshly loaded decoder).
+    /// The kernel path in use (`"fp32-faer"` for a freshly loaded decoder,
+    /// before [`ContactDecoder::set_precision`]).
     pub fn kernel(&self) -> KernelPath {
         self.model.kernel()
     }

@@ -110,8 +110,9 @@ impl PyContactDecoder {
     ///         :attr:`kernel` names the path in use.
     ///     kernel: run on this kernel path instead of the fastest one for
     ///         ``precision`` (for benchmarks and tests): ``"amx-bf16"``,
-    ///         ``"avx512-bf16"``, ``"fp32-avx512"`` or ``"fp32-faer"``; it must
-    ///         be available on this CPU and agree with ``precision`` if given.
+    ///         ``"avx512-bf16"``, ``"fp32-avx512"``, ``"fp32-avx2"`` or
+    ///         ``"fp32-faer"``; it must be available on this CPU and agree
+    ///         with ``precision`` if given.
     ///
     /// Returns:
     ///     The loaded ContactDecoder.
@@ -200,7 +201,7 @@ impl PyContactDecoder {
     }
 
     /// The matrix-product kernel in use: ``"amx-bf16"``, ``"avx512-bf16"``,
-    /// ``"fp32-avx512"`` or ``"fp32-faer"``.
+    /// ``"fp32-avx512"``, ``"fp32-avx2"`` or ``"fp32-faer"``.
     #[getter]
     fn kernel(&self) -> &'static str {
         self.inner.kernel().as_str()

@@ -329,7 +329,7 @@ impl PyVisualEncoder {
     }
 
     /// The matrix-product kernel in use: ``"amx-bf16"``, ``"avx512-bf16"``,
-    /// ``"fp32-avx512"`` or ``"fp32-faer"``.
+    /// ``"fp32-avx512"``, ``"fp32-avx2"`` or ``"fp32-faer"``.
     #[getter]
     fn kernel(&self) -> &'static str {
         self.inner.kernel().as_str()
