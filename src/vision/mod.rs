@@ -90,7 +90,8 @@ fn locate(path: &Path) -> Result<(PathBuf, Option<PathBuf>)> {
 /// The kernel for `precision` on this CPU: the AMX or AVX512-BF16 GEMMs for
 /// bf16 (fp32 when the CPU has neither); for fp32 the AVX-512 FMA kernel when
 /// present (ahead of faer on the ViT's shapes), else the decoder's fp32 choice
-/// (the AVX2 kernel, 1.06-1.12x faster than faer on a Zen 3, or faer).
+/// (the AVX2 kernel, 1.06-1.14x faster than faer on a Zen 3 outside the
+/// shared host's slow phases, `examples/encoder_paths.rs`; or faer).
 pub fn kernel_for(precision: Precision) -> KernelPath {
     match KernelPath::select(precision) {
         (path, false) if path.is_bf16() => path,
