@@ -17,6 +17,9 @@ subprocess; ``--no-memory`` skips that part).
     python benches/decoder.py [--threads T] [--tokens 256] [--repeats 30] [--no-memory]
         [--runtimes zerotouch-bf16 openvino-bf16 ...]
 
+Without ``--runtimes``, a CPU without AVX512-BF16 or AMX-BF16 leaves out the bf16
+rows (OpenVINO would emulate bf16, zerotouch would run fp32), with a note.
+
 Build the extension in release mode first (``maturin develop --release``).
 """
 
@@ -37,6 +40,8 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+
+from _cpu import bf16_flags, default_runtimes
 
 RUNTIMES = ("zerotouch-fp32", "zerotouch-bf16", "zerotouch-avx512-bf16", "torch", "onnxruntime",
             "openvino-fp32", "openvino-bf16")
@@ -264,17 +269,6 @@ def memory_child(name: str, ckpt: Path, onnx_path: Path, threads: int, batch: in
 
 
 # ----------------------------------------------------------------------------- peak
-def cpu_bf16_flags() -> str:
-    """The CPU's bf16-related flags (from /proc/cpuinfo)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            flags = next((line for line in f if line.startswith("flags")), "").split()
-    except OSError:
-        return "unknown"
-    have = [f for f in ("avx512f", "avx512_bf16", "amx_tile", "amx_bf16") if f in flags]
-    return " ".join(have) or "none"
-
-
 def _wrench(out: Any) -> np.ndarray:
     w = out[2] if isinstance(out, list) else out.wrench
     return w.numpy() if hasattr(w, "numpy") else np.asarray(w)
@@ -332,7 +326,8 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=5)
     ap.add_argument("--memory-batch", type=int, default=64)
     ap.add_argument("--no-memory", action="store_true", help="skip load time and memory")
-    ap.add_argument("--runtimes", nargs="+", default=list(RUNTIMES), choices=RUNTIMES)
+    ap.add_argument("--runtimes", nargs="+", default=None, choices=RUNTIMES,
+                    help="default: all (without the bf16 ones on CPUs without bf16)")
     ap.add_argument("--_memory-child", dest="memory_child", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--_ckpt", dest="ckpt", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--_onnx", dest="onnx", default=None, help=argparse.SUPPRESS)
@@ -352,13 +347,14 @@ def main() -> None:
     make_model(ckpt, onnx_path, args.tokens)
     global _CKPT
     _CKPT = str(ckpt)
-    runtimes, kernels = available_runtimes(zerotouch, args.runtimes)
+    wanted = args.runtimes or default_runtimes(RUNTIMES, lambda r: r.endswith("bf16"))
+    runtimes, kernels = available_runtimes(zerotouch, wanted)
     if not kernels:
         print("zerotouch.ContactDecoder is not available: benchmarking the peers only.\n")
     print(f"threads T = {t}, visual tokens N = {args.tokens}, default config (variant full), "
           f"torch {torch.__version__}, repeats {args.repeats} (median)")
     print("zerotouch kernel paths: " + ", ".join(f"{r} = {k}" for r, k in kernels.items()))
-    print(f"CPU bf16 flags: {cpu_bf16_flags()}\n")
+    print(f"CPU bf16 flags: {bf16_flags()}\n")
 
     fns = {r: load_runtime(r, ckpt, onnx_path, t) for r in runtimes}
     # outputs agree (sanity: same model everywhere)

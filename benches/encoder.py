@@ -22,9 +22,9 @@ batch of 8; its peak RSS (VmHWM, interpreter and imports included) is reported
                               [--runtimes NAME ...]
 
 ``--runtimes`` times a subset (transformers still runs once, as the accuracy
-reference). On a CPU without AVX512-BF16, OpenVINO emulates bf16 at a small
-fraction of its f32 speed, and zerotouch bf16 falls back to fp32: leave both out
-there.
+reference). On a CPU without AVX512-BF16 or AMX-BF16, OpenVINO emulates bf16 at a
+small fraction of its f32 speed and zerotouch bf16 falls back to fp32, so without
+``--runtimes`` both bf16 rows are left out there (with a note).
 
 Build the extension in release mode first (``maturin develop --release``).
 """
@@ -44,6 +44,8 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+
+from _cpu import default_runtimes
 
 RUNTIMES = (
     "transformers eager",
@@ -159,7 +161,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--batches", default="1,8")
     parser.add_argument("--no-memory", action="store_true")
-    parser.add_argument("--runtimes", nargs="+", default=list(RUNTIMES), choices=RUNTIMES)
+    parser.add_argument("--runtimes", nargs="+", default=None, choices=RUNTIMES,
+                        help="default: all (without the bf16 ones on CPUs without bf16)")
     parser.add_argument("--child", help=argparse.SUPPRESS)
     parser.add_argument("--dir", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -176,7 +179,8 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="zt-encoder-bench-"))
     model = make_model(tmp / "vits14")
     export_onnx(model, tmp / "vits14.onnx")
-    names = [name for name in RUNTIMES if name in args.runtimes]
+    wanted = args.runtimes or default_runtimes(RUNTIMES, lambda r: r.endswith("bf16"))
+    names = [name for name in RUNTIMES if name in wanted]
     runtimes = {name: build(name, tmp, threads, model) for name in names}
     ours = [name for name in names if name.startswith("zerotouch")]
     rng = np.random.default_rng(0)
