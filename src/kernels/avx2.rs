@@ -158,7 +158,8 @@ mod imp {
                     let cols = (n - jb).min(16);
                     // SAFETY: panel `jb / 16` exists (`jb < n`, columns padded
                     // to a multiple of 32) and rows `p0..p0 + kc` are inside
-                    // it; rows `i..i + R` are below `m`, inputs `p0..p0 + kc`
+                    // it; rows `i..i + R` are below `m` (pointers to row `i`
+                    // are formed only for `i < i1 <= m`), inputs `p0..p0 + kc`
                     // inside `k` and columns `jb..jb + cols` inside `n`, so
                     // every pointer handed to the kernel satisfies its contract.
                     unsafe {
@@ -175,26 +176,20 @@ mod imp {
                             );
                             i += MR;
                         }
-                        let (xr, or) = (x.add(i * lda + p0), o.add(i * ldc + jb));
-                        let a = g.alpha;
-                        match i1 - i {
-                            1 => {
-                                kernel::<1>(xr, lda, panel, kc, or, ldc, cols, a, bias, accumulate)
-                            }
-                            2 => {
-                                kernel::<2>(xr, lda, panel, kc, or, ldc, cols, a, bias, accumulate)
-                            }
-                            3 => {
-                                kernel::<3>(xr, lda, panel, kc, or, ldc, cols, a, bias, accumulate)
-                            }
-                            4 => {
-                                kernel::<4>(xr, lda, panel, kc, or, ldc, cols, a, bias, accumulate)
-                            }
-                            5 => {
-                                kernel::<5>(xr, lda, panel, kc, or, ldc, cols, a, bias, accumulate)
-                            }
-                            _ => {}
+                        if i == i1 {
+                            continue;
                         }
+                        let (xr, or) = (x.add(i * lda + p0), o.add(i * ldc + jb));
+                        let (a, acc) = (g.alpha, accumulate);
+                        macro_rules! tail {
+                            ($($r:literal)*) => {
+                                match i1 - i {
+                                    $($r => kernel::<$r>(xr, lda, panel, kc, or, ldc, cols, a, bias, acc),)*
+                                    _ => unreachable!("row tails are shorter than MR"),
+                                }
+                            };
+                        }
+                        tail!(1 2 3 4 5);
                     }
                 }
             }
