@@ -1,5 +1,5 @@
 //! Time one decoder checkpoint on every available kernel path, interleaved.
-//! `cargo run --release --example decoder_paths CHECKPOINT [threads] [batch] [reps]`
+//! `cargo run --release --example decoder_paths CHECKPOINT [threads] [batch] [reps] [path]`
 use std::time::Instant;
 
 use ndarray::{Array2, Array3};
@@ -10,12 +10,12 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let path = args
         .get(1)
-        .expect("usage: decoder_paths CHECKPOINT [threads] [batch] [reps]");
+        .expect("usage: decoder_paths CHECKPOINT [threads] [batch] [reps] [path]");
     let arg = |i: usize, d: usize| args.get(i).and_then(|s| s.parse().ok()).unwrap_or(d);
     let (threads, batch, reps) = (arg(2, 2), arg(3, 1), arg(4, 15));
     let paths: Vec<KernelPath> = KernelPath::ALL
         .into_iter()
-        .filter(|p| p.available())
+        .filter(|p| p.available() && args.get(5).is_none_or(|only| only == p.as_str()))
         .collect();
     let mut decoders: Vec<ContactDecoder> = paths
         .iter()

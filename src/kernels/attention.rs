@@ -144,14 +144,23 @@ pub fn attention(
                     }
                     continue;
                 }
-                softmax_rows(scores, keys);
                 if let Some(m) = map.as_deref_mut() {
+                    softmax_rows(scores, keys);
                     let inv = 1.0 / heads as f32;
                     for (d, p) in m[r0 * keys..(r0 + br) * keys].iter_mut().zip(&*scores) {
                         *d += p * inv;
                     }
+                    gemm(scores, keys, br, &s.values, 1.0, None, out_h, dim, false);
+                    continue;
                 }
+                // Unnormalised weights; each output row is scaled by `1 / sum`
+                // (`dh` products per row instead of `keys`).
+                let inv = &mut s.inv[..br];
+                exp_rows(scores, keys, inv);
                 gemm(scores, keys, br, &s.values, 1.0, None, out_h, dim, false);
+                for (row, inv) in out_h.chunks_mut(dim).zip(&*inv) {
+                    row[..dh].iter_mut().for_each(|o| *o *= inv);
+                }
             }
         }
     });
@@ -186,10 +195,39 @@ pub fn softmax_rows(x: &mut [f32], width: usize) {
         }
         return;
     }
-    // Without AVX-512: the decoder's softmax, vectorised for AVX2 + FMA where
-    // the CPU has them. A scalar loop over libm's `expf` took two thirds of a
-    // ViT-S image on one Zen 3 core (851 ms, 186 ms with this one).
+    #[cfg(target_arch = "x86_64")]
+    if super::avx2::f32_available() {
+        for row in x.chunks_exact_mut(width) {
+            // SAFETY: AVX2 and FMA are available (checked above).
+            unsafe { simd256::softmax_row(row) };
+        }
+        return;
+    }
     crate::model::layers::softmax_rows(x, width);
+}
+
+/// Each `width`-long row of `x` replaced by `exp(row - max(row))` (weights below
+/// `e^-60` of the largest flushed to zero), and `1 / sum` of the row to `inv`.
+fn exp_rows(x: &mut [f32], width: usize, inv: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if super::avx512::f32_available() {
+        for (row, inv) in x.chunks_exact_mut(width).zip(inv) {
+            // SAFETY: AVX-512F is available (checked above).
+            *inv = unsafe { simd::exp_row(row) };
+        }
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if super::avx2::f32_available() {
+        for (row, inv) in x.chunks_exact_mut(width).zip(inv) {
+            // SAFETY: AVX2 and FMA are available (checked above).
+            *inv = unsafe { simd256::exp_row(row) };
+        }
+        return;
+    }
+    // Elsewhere: normalised weights, and a factor of one.
+    crate::model::layers::softmax_rows(x, width);
+    inv.fill(1.0);
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -291,7 +329,7 @@ mod simd {
     /// # Safety
     /// AVX-512F available.
     #[target_feature(enable = "avx512f")]
-    unsafe fn exp_row(row: &mut [f32]) -> f32 {
+    pub unsafe fn exp_row(row: &mut [f32]) -> f32 {
         let n = row.len();
         let p = row.as_mut_ptr();
         let tail = n % 16;
@@ -351,5 +389,126 @@ mod simd {
                 _mm512_mask_storeu_ps(p.add(full), tmask, _mm512_mul_ps(v, inv));
             }
         }
+    }
+}
+
+/// The AVX2 + FMA softmax (CPUs without AVX-512): the same polynomial as
+/// [`simd::exp_neg`] at degree 7, on eight lanes.
+#[cfg(target_arch = "x86_64")]
+mod simd256 {
+    use std::arch::x86_64::*;
+
+    /// `exp(x)` for `x <= 0`, inputs below -60 (and -inf) giving 0: `2^n p(r)` with
+    /// `x = n ln 2 + r`, `p` the degree-7 Taylor polynomial (relative error < 3e-7).
+    #[inline(always)]
+    unsafe fn exp_neg(x: __m256) -> __m256 {
+        // Lanes below -60 (where the exponent bits below are no longer a normal
+        // float's, or -inf gives NaN) are masked to 0 at the end.
+        let flush = _mm256_cmp_ps::<_CMP_LT_OQ>(x, _mm256_set1_ps(-60.0));
+        let n = _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
+            _mm256_mul_ps(x, _mm256_set1_ps(std::f32::consts::LOG2_E)),
+        );
+        let r = _mm256_fnmadd_ps(n, _mm256_set1_ps(0.693_359_4), x);
+        let r = _mm256_fnmadd_ps(n, _mm256_set1_ps(-2.121_944_4e-4), r);
+        let mut p = _mm256_set1_ps(1.0 / 5040.0);
+        for c in [
+            1.0 / 720.0,
+            1.0 / 120.0,
+            1.0 / 24.0,
+            1.0 / 6.0,
+            0.5,
+            1.0,
+            1.0,
+        ] {
+            p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(c));
+        }
+        // 2^n from the exponent bits (n in [-87, 0] on unmasked lanes: a normal float).
+        let bits = _mm256_slli_epi32::<23>(_mm256_add_epi32(
+            _mm256_cvtps_epi32(n),
+            _mm256_set1_epi32(127),
+        ));
+        _mm256_andnot_ps(flush, _mm256_mul_ps(p, _mm256_castsi256_ps(bits)))
+    }
+
+    /// The largest of eight lanes.
+    #[inline(always)]
+    unsafe fn reduce_max(v: __m256) -> f32 {
+        let m = _mm_max_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
+        let m = _mm_max_ps(m, _mm_movehl_ps(m, m));
+        _mm_cvtss_f32(_mm_max_ss(m, _mm_shuffle_ps::<1>(m, m)))
+    }
+
+    /// The sum of eight lanes.
+    #[inline(always)]
+    unsafe fn reduce_add(v: __m256) -> f32 {
+        let s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
+        let s = _mm_add_ps(s, _mm_movehl_ps(s, s));
+        _mm_cvtss_f32(_mm_add_ss(s, _mm_shuffle_ps::<1>(s, s)))
+    }
+
+    /// Replace `row` by `exp(row - max(row))` (weights below `e^-60` of the
+    /// largest flushed to zero) and return `1 / sum`.
+    ///
+    /// # Safety
+    /// AVX2 and FMA available.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn exp_row(row: &mut [f32]) -> f32 {
+        let n = row.len();
+        let full = n - n % 8;
+        let p = row.as_mut_ptr();
+        let mut mx = _mm256_set1_ps(f32::NEG_INFINITY);
+        // SAFETY (all loops below): full vectors at `i + 8 <= full <= n`.
+        for i in (0..full).step_by(8) {
+            mx = _mm256_max_ps(mx, unsafe { _mm256_loadu_ps(p.add(i)) });
+        }
+        let m = row[full..].iter().fold(reduce_max(mx), |m, &v| m.max(v));
+        let mv = _mm256_set1_ps(m);
+        // Two sums, two vectors per step: independent chains to overlap.
+        let (mut sum, mut sum2) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+        let pairs = full - full % 16;
+        for i in (0..pairs).step_by(16) {
+            unsafe {
+                let e = exp_neg(_mm256_sub_ps(_mm256_loadu_ps(p.add(i)), mv));
+                let e2 = exp_neg(_mm256_sub_ps(_mm256_loadu_ps(p.add(i + 8)), mv));
+                sum = _mm256_add_ps(sum, e);
+                sum2 = _mm256_add_ps(sum2, e2);
+                _mm256_storeu_ps(p.add(i), e);
+                _mm256_storeu_ps(p.add(i + 8), e2);
+            }
+        }
+        if pairs < full {
+            unsafe {
+                let e = exp_neg(_mm256_sub_ps(_mm256_loadu_ps(p.add(pairs)), mv));
+                sum = _mm256_add_ps(sum, e);
+                _mm256_storeu_ps(p.add(pairs), e);
+            }
+        }
+        sum = _mm256_add_ps(sum, sum2);
+        // The tail through the same lanes: padded with -inf, which gives 0.
+        let mut tail = [f32::NEG_INFINITY; 8];
+        let rest = n - full;
+        tail[..rest].copy_from_slice(&row[full..]);
+        let e = exp_neg(_mm256_sub_ps(unsafe { _mm256_loadu_ps(tail.as_ptr()) }, mv));
+        sum = _mm256_add_ps(sum, e);
+        unsafe { _mm256_storeu_ps(tail.as_mut_ptr(), e) };
+        row[full..].copy_from_slice(&tail[..rest]);
+        1.0 / reduce_add(sum)
+    }
+
+    /// # Safety
+    /// AVX2 and FMA available.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn softmax_row(row: &mut [f32]) {
+        // SAFETY: AVX2 and FMA available (this function's contract).
+        let inv = unsafe { exp_row(row) };
+        let n = row.len();
+        let full = n - n % 8;
+        let p = row.as_mut_ptr();
+        let iv = _mm256_set1_ps(inv);
+        for i in (0..full).step_by(8) {
+            // SAFETY: a full vector at `i + 8 <= full <= n`.
+            unsafe { _mm256_storeu_ps(p.add(i), _mm256_mul_ps(_mm256_loadu_ps(p.add(i)), iv)) };
+        }
+        row[full..].iter_mut().for_each(|v| *v *= inv);
     }
 }

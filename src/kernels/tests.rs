@@ -341,13 +341,25 @@ proptest! {
             for (a, b) in map.iter().zip(&want_map) {
                 prop_assert!((*a as f64 - b).abs() <= 1e-4, "{} map {} want {}", path, a, b);
             }
+            // Without the map: unnormalised weights, rows scaled after the product.
+            let mut bare = vec![0.0; rows * dim];
+            attention(
+                path,
+                AttnInput { data: &q, stride: dim },
+                AttnInput { data: &kv, stride: 2 * dim },
+                AttnInput { data: &kv[dim..], stride: 2 * dim },
+                rows, keys, heads, dim, &mut bare, None,
+            );
+            for (a, b) in bare.iter().zip(&want) {
+                prop_assert!((*a as f64 - b).abs() <= tol, "{} out without map {} want {}", path, a, b);
+            }
         }
     }
 }
 
 #[test]
 fn softmax_by_hand() {
-    for width in [1usize, 3, 16, 17, 40] {
+    for width in [1usize, 3, 8, 16, 17, 24, 40, 433] {
         let mut rows: Vec<f32> = (0..2 * width).map(|i| (i % 7) as f32 * 0.5).collect();
         rows[width] = 1000.0;
         let orig = rows.clone();
