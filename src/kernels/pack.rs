@@ -144,6 +144,23 @@ impl PackedWeight {
         if self.path.is_bf16() {
             return self.build_bf16_t(weight_t, inputs, outputs, ld);
         }
+        if let Some(v) = self.f32_panels(inputs, outputs) {
+            // Row by row: each input's row is copied 16 columns at a time into
+            // its panels (contiguous reads and writes).
+            for (p, row) in weight_t.chunks(ld).take(inputs).enumerate() {
+                let (full, tail) = row[..outputs].split_at(outputs - outputs % 16);
+                for (jp, cols) in full.chunks_exact(16).enumerate() {
+                    let at = jp * inputs * 16 + p * 16;
+                    let dst: &mut [f32; 16] = (&mut v[at..at + 16]).try_into().expect("16 lanes");
+                    *dst = cols.try_into().expect("16 lanes");
+                }
+                if !tail.is_empty() {
+                    let at = (outputs / 16) * inputs * 16 + p * 16;
+                    v[at..at + tail.len()].copy_from_slice(tail);
+                }
+            }
+            return;
+        }
         self.build(inputs, outputs, |j, p| weight_t[p * ld + j]);
     }
 
@@ -160,11 +177,21 @@ impl PackedWeight {
         if self.path.is_bf16() {
             return self.build_bf16_w(weight, outputs, inputs, ld);
         }
+        if let Some(v) = self.f32_panels(inputs, outputs) {
+            // Output by output: its row of `W` becomes one column of its panel.
+            for (j, row) in weight.chunks(ld).take(outputs).enumerate() {
+                let panel = &mut v[(j / 16) * inputs * 16..][..inputs * 16];
+                for (dst, &w) in panel[j % 16..].iter_mut().step_by(16).zip(&row[..inputs]) {
+                    *dst = w;
+                }
+            }
+            return;
+        }
         self.build(inputs, outputs, |j, p| weight[j * ld + p]);
     }
 
-    /// The bf16 buffer, cleared and zero-filled to `len` (reusing the allocation).
-    fn bf16_buffer(&mut self, k: usize, n: usize, len: usize) -> Aligned<u16> {
+    /// Begin packing a `k`-input, `n`-output weight (for a path this CPU runs).
+    fn start(&mut self, k: usize, n: usize) {
         assert!(
             self.path.available(),
             "kernel path {} is not available on this CPU",
@@ -172,6 +199,32 @@ impl PackedWeight {
         );
         self.k = k;
         self.n = n;
+    }
+
+    /// On the fp32 panel paths, the panel buffer for `k` inputs and `n` outputs,
+    /// zero-filled (reusing the allocation), for the caller to fill: `k x 16`
+    /// row-major panels of 16 outputs, `round_up(n, 32)` outputs in all. `None`
+    /// on the other paths.
+    fn f32_panels(&mut self, k: usize, n: usize) -> Option<&mut Aligned<f32>> {
+        if !matches!(self.path, KernelPath::Fp32Avx512 | KernelPath::Fp32Avx2) {
+            return None;
+        }
+        self.start(k, n);
+        if !matches!(self.data, Data::F32(_)) {
+            self.data = Data::F32(Aligned::default());
+        }
+        match &mut self.data {
+            Data::F32(v) => {
+                v.reset(round_up(n, NR) * k);
+                Some(v)
+            }
+            _ => unreachable!("set just above"),
+        }
+    }
+
+    /// The bf16 buffer, cleared and zero-filled to `len` (reusing the allocation).
+    fn bf16_buffer(&mut self, k: usize, n: usize, len: usize) -> Aligned<u16> {
+        self.start(k, n);
         let mut v = match std::mem::replace(&mut self.data, Data::WeightT(Vec::new())) {
             Data::Bf16(v) => v,
             _ => Aligned::default(),
@@ -214,13 +267,7 @@ impl PackedWeight {
     }
 
     fn build(&mut self, k: usize, n: usize, get: impl Fn(usize, usize) -> f32) {
-        assert!(
-            self.path.available(),
-            "kernel path {} is not available on this CPU",
-            self.path
-        );
-        self.k = k;
-        self.n = n;
+        self.start(k, n);
         let np = round_up(n, NR);
         let data = std::mem::replace(&mut self.data, Data::WeightT(Vec::new()));
         self.data = match self.path {
@@ -283,6 +330,15 @@ impl PackedWeight {
     /// The kernel this weight is packed for.
     pub fn path(&self) -> KernelPath {
         self.path
+    }
+
+    /// The fp32 panels (`fp32-avx512` / `fp32-avx2` layout), if this weight has them.
+    #[cfg(test)]
+    pub(crate) fn f32_panel_data(&self) -> Option<&[f32]> {
+        match &self.data {
+            Data::F32(v) => Some(v),
+            _ => None,
+        }
     }
 
     /// The bf16 panels (`round_up(n, 32) x round_up(k, 32)`, see the module

@@ -504,6 +504,48 @@ fn attention_repack_matches_the_scalar_packing() {
     }
 }
 
+#[test]
+fn fp32_repack_writes_the_panel_layout() {
+    // The fp32 panel layout, element by element: output `j`, input `p` at
+    // `(j / 16) * k * 16 + p * 16 + j % 16`, zeros in the padding up to a
+    // multiple of 32 outputs; from `W` (outputs x inputs) and from `W^T`.
+    for path in paths()
+        .into_iter()
+        .filter(|p| matches!(p, KernelPath::Fp32Avx512 | KernelPath::Fp32Avx2))
+    {
+        for (n, k, ld) in [
+            (37, 19, 40),
+            (33, 64, 70),
+            (16, 32, 32),
+            (48, 5, 48),
+            (1, 1, 1),
+        ] {
+            let src = data(n.max(k) * ld, 41);
+            let mut w = PackedWeight::empty(path);
+            w.repack_weight(&src, n, k, ld); // W: n outputs x k inputs
+            let mut wt = PackedWeight::empty(path);
+            wt.repack_weight_t(&src, k, n, ld); // W^T: k inputs x n outputs
+            for (packed, at) in [
+                (
+                    &w,
+                    &(|j: usize, p: usize| src[j * ld + p]) as &dyn Fn(usize, usize) -> f32,
+                ),
+                (&wt, &|j: usize, p: usize| src[p * ld + j]),
+            ] {
+                let v = packed.f32_panel_data().expect("fp32 panels");
+                assert_eq!(v.len(), n.div_ceil(32) * 32 * k, "{path} {n}x{k}");
+                let mut want = vec![0.0f32; v.len()];
+                for j in 0..n {
+                    for p in 0..k {
+                        want[(j / 16) * k * 16 + p * 16 + j % 16] = at(j, p);
+                    }
+                }
+                assert_eq!(v, &want[..], "{path} {n}x{k} ld {ld}");
+            }
+        }
+    }
+}
+
 /// The tiled AMX products against the f64 reference on the bf16-rounded
 /// operands: row counts around the 32-row blocks, inputs below, at and above
 /// one pass of steps (12 x 32), outputs not a multiple of 32, accumulating and
