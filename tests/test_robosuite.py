@@ -16,7 +16,12 @@ def panda():
     from zerotouch.robosuite.env import CUBES
 
     env = make_env("Panda", cube=CUBES["lift"], camera=True, image_size=32)
-    yield ZeroTouchWrapper(env)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # the Panda's pads settle: no calibration warning
+        w = ZeroTouchWrapper(env)
+    yield w
     env.close()
 
 
@@ -137,8 +142,11 @@ def test_lerobot_dataset_with_robotiq85(tmp_path) -> None:
     # jerks the cube 1.0-1.2 cm in the Robotiq's soft (kp 20) fingers on some CPUs,
     # just past the 1 cm slip limit, while 25 ticks keep it at 0.3-0.8 cm.
     short = RobosuiteProtocol(hold_time=0.5, approach_ticks=30)
-    root = generate_robosuite_dataset(tmp_path / "ds", {"train": 1}, conditions=["lift"], gripper="Robotiq85Gripper",
-                                      image_size=32, protocol=short, progress=False)
+    # robosuite's Robotiq85 creeps while held closed: the wrapper says its closure
+    # scale is unreliable (README's known gap).
+    with pytest.warns(RuntimeWarning, match=r"Robotiq85Gripper: the pads moved .* closure scale is unreliable"):
+        root = generate_robosuite_dataset(tmp_path / "ds", {"train": 1}, conditions=["lift"], gripper="Robotiq85Gripper",
+                                          image_size=32, protocol=short, progress=False)
     ds = load_lerobot(root)
     assert len(ds.episodes["episode_index"]) == 1
     n = len(ds)

@@ -216,7 +216,13 @@ def _action_limits(gripper: Any) -> tuple[NDArray[np.float64], NDArray[np.float6
     return out[0], out[1]
 
 
-_WIDTHS: dict[tuple[str, str], tuple[float, float]] = {}
+_WIDTHS: dict[tuple[str, str], tuple[float, float, float]] = {}
+
+_SETTLE_CHECK_TICKS = 40
+"""Control ticks the calibration holds the gripper closed after reading the closed width."""
+
+_SETTLE_TOLERANCE = 1e-3
+"""Largest pad movement over those ticks for a settled closure scale, m."""
 
 
 class ZeroTouchWrapper:
@@ -230,7 +236,9 @@ class ZeroTouchWrapper:
 
     The closure scale (0 open, 1 closed) is calibrated once per robot and
     gripper type by opening and closing the gripper in free space (the env is
-    reset afterwards).
+    reset afterwards). A gripper whose pads still move by more than 1 mm while
+    held closed for 2 s after that (robosuite's Robotiq85) gets a
+    ``RuntimeWarning``: its closure scale is unreliable.
     """
 
     def __init__(self, env: Any, *, camera: str = EYE_IN_HAND, pad: str = "left") -> None:
@@ -261,7 +269,18 @@ class ZeroTouchWrapper:
         key = (type(self.robot.robot_model).__name__, type(self.gripper).__name__)
         if key not in _WIDTHS:
             _WIDTHS[key] = self._calibrate()
-        self.open_width, self.closed_width = _WIDTHS[key]
+        self.open_width, self.closed_width, drift = _WIDTHS[key]
+        if drift > _SETTLE_TOLERANCE:
+            import warnings
+
+            warnings.warn(
+                f"{key[1]}: the pads moved {drift * 1e3:.1f} mm in the {_SETTLE_CHECK_TICKS} control ticks "
+                f"after the closed calibration (expected at most {_SETTLE_TOLERANCE * 1e3:.0f} mm): its closure "
+                "scale is unreliable, and force-based closing may reach the closed end before any force "
+                "(README, robosuite: Robotiq85)",
+                RuntimeWarning,
+                stacklevel=2,
+            )
         self._last: dict[str, Any] = {}
 
     # -- commands ---------------------------------------------------------------------
@@ -276,7 +295,9 @@ class ZeroTouchWrapper:
         """The closure at which the pads' inner faces are ``width`` m apart."""
         return (self.open_width - (width + self.closed_width)) / (self.open_width - self.closed_width)
 
-    def _calibrate(self) -> tuple[float, float]:
+    def _calibrate(self) -> tuple[float, float, float]:
+        """Open and closed pad-centre distances, and how far the pads still moved
+        while held closed afterwards, m."""
         image = f"{self.camera}_image" if self.camera else None
         if image:  # no rendering while calibrating
             self.env.modify_observable(image, "enabled", False)
@@ -287,11 +308,16 @@ class ZeroTouchWrapper:
                 for _ in range(20):
                     self.step(None, c)
                 widths.append(self.gripper_width())
+            # Held closed for 2 s more: a gripper whose pads still move has no
+            # reliable closure scale (robosuite's Robotiq85 creeps several mm).
+            for _ in range(_SETTLE_CHECK_TICKS):
+                self.step(None, 1.0)
+            drift = abs(self.gripper_width() - widths[1])
         finally:
             if image:
                 self.env.modify_observable(image, "enabled", True)
         self.env.reset()
-        return widths[0], widths[1]
+        return widths[0], widths[1], drift
 
     def _fast_rendering(self) -> None:
         """Shadows, reflections and the skybox off in robosuite's offscreen scene (~2.5x faster)."""
