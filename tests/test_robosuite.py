@@ -159,3 +159,68 @@ def test_lerobot_dataset_with_robotiq85(tmp_path) -> None:
     assert ds.episode_values("gripper")[0] == "Robotiq85Gripper"
     assert bool(ds.episode_values("success")[0])
     assert ds.episode_values("lifted")[0] > 0.6 * short.lift_height  # off the table, not dragged
+
+
+@pytest.fixture(scope="module")
+def model32(tmp_path_factory):
+    from _model_folder import make_model_folder
+
+    return make_model_folder(tmp_path_factory.mktemp("model32"), 32)
+
+
+def test_learned_reads_only_what_a_robot_has(model32) -> None:
+    import zerotouch
+    from zerotouch.errors import InvalidInputError
+    from zerotouch.robosuite import RobosuiteModelEstimator
+    from zerotouch.sim.estimator import PrivilegedFieldError
+
+    est = RobosuiteModelEstimator.load(model32, num_threads=1)
+    assert est.image_size == 32
+    image = np.random.default_rng(0).integers(0, 256, (32, 32, 3), dtype=np.uint8)
+    obs = {"time": 1.0, "tick": 3, "phase": "closing", "gripper": 0.4, "gravity": np.array([0.0, 0.0, 9.81]),
+           "image": image, "fz": -3.0, "wrench": np.zeros(6), "fstar_ref": -1.5, "object_position": np.zeros(3)}
+    view = est.view(obs)
+    for key in ("fz", "wrench", "fstar_ref", "object_position", "image"):
+        with pytest.raises(PrivilegedFieldError):
+            view[key]
+    np.testing.assert_allclose(view["gravity"], [0.0, 0.0, 1.0], rtol=1e-6)  # m/s^2 -> unit vector
+    assert view["gripper"] == 0.4 and np.array_equal(view.wrist_rgb(), image)
+    # the same numbers as the ZeroTouch API on the robot's inputs
+    direct = zerotouch.ZeroTouch.load(model32 / "encoder", model32 / "decoder.safetensors", num_threads=1,
+                                      shortest_edge=32, crop_size=32)
+    p = direct.predict(image[None], np.array([[0.4]], np.float32), np.array([[0.0, 0.0, 1.0]], np.float32))
+    fz_hat, fstar_hat = est(obs)
+    assert fz_hat == pytest.approx(float(p.wrench[0, 2]), abs=1e-5)
+    assert fstar_hat == pytest.approx(float(p.fstar[0]), abs=1e-5)
+    with pytest.raises(InvalidInputError, match=r"image: expected a \(32, 32, 3\)"):
+        est({**obs, "image": np.zeros((64, 64, 3), np.uint8)})
+
+
+def test_learned_cli_runs_a_model_folder(model32, tmp_path, capsys) -> None:
+    from zerotouch.cli import main
+
+    out = tmp_path / "rs"
+    code = main(["grasp-bench", "--sim", "robosuite", "--trials", "1", "--conditions", "lift",
+                 "--methods", "learned", "--model", str(model32), "--out", str(out), "--no-progress"])
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "learned model (wrist RGB + gripper + gravity)" in text
+    rows = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
+    assert [r["method"] for r in rows] == ["learned"] and rows[0]["fstar_ref"] < 0
+    # learned needs a model folder on robosuite (the bundled one is MuJoCo's)
+    assert main(["grasp-bench", "--sim", "robosuite", "--trials", "1", "--methods", "learned", "--no-progress"]) == 2
+    assert "--model DIR" in capsys.readouterr().err
+
+
+def test_an_estimator_reading_the_force_fails_the_robosuite_trial(panda, model32) -> None:
+    from zerotouch.robosuite import RobosuiteModelEstimator, make_robosuite_method, make_robosuite_trial, run_robosuite_trial
+    from zerotouch.robosuite.benchmark import CONDITIONS
+    from zerotouch.sim.estimator import PrivilegedFieldError
+
+    def cheat(view):
+        return view["fz"], -1.5
+
+    est = RobosuiteModelEstimator(cheat, 32)
+    method = make_robosuite_method("learned", fixed_force=-1.5, estimator=est, seed=0, step=0.01)
+    with pytest.raises(PrivilegedFieldError):
+        run_robosuite_trial(panda, make_robosuite_trial(CONDITIONS["lift"], 0, 0), method)

@@ -29,19 +29,9 @@ IMAGE = 64
 @pytest.fixture(scope="module")
 def model_dir(tmp_path_factory: pytest.TempPathFactory) -> pathlib.Path:
     """A model folder as the bundled one is laid out: random DINOv2 + a zerotouch.nn decoder."""
-    from transformers import Dinov2Config, Dinov2Model
+    from _model_folder import make_model_folder
 
-    from zerotouch.nn import DecoderConfig, ZeroTouchDecoder
-
-    root = tmp_path_factory.mktemp("model")
-    torch.manual_seed(0)
-    config = Dinov2Config(
-        image_size=IMAGE, patch_size=8, hidden_size=32, num_hidden_layers=1, num_attention_heads=2, intermediate_size=64
-    )
-    Dinov2Model(config).eval().save_pretrained(root / "encoder", safe_serialization=True)
-    decoder = ZeroTouchDecoder(DecoderConfig(visual_dim=32, dim=16, depth=1, heads=2, state_hidden=16, latent_dim=16))
-    decoder.export(root / "decoder.safetensors")
-    return root
+    return make_model_folder(tmp_path_factory.mktemp("model"), IMAGE)
 
 
 class _Spy:

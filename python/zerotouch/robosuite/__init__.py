@@ -6,7 +6,9 @@
   gripper closure and width, gravity in the gripper frame, the pad wrench in a pad
   frame with compression negative) and applies an absolute gripper command.
 - :mod:`zerotouch.robosuite.benchmark` -- :func:`run_robosuite_benchmark`, the
-  closed-loop benchmark behind ``zerotouch grasp-bench --sim robosuite``.
+  closed-loop benchmark behind ``zerotouch grasp-bench --sim robosuite``, and
+  :class:`RobosuiteModelEstimator`, a model folder on the wrist image for its
+  ``learned`` method.
 - :mod:`zerotouch.robosuite.data` -- :func:`generate_robosuite_dataset`, LeRobot
   datasets written with :class:`zerotouch.datasets.LeRobotWriter`.
 
@@ -30,6 +32,7 @@ _EXPORTS = {
     "METHOD_NAMES": "benchmark",
     "RobosuiteBenchmarkResult": "benchmark",
     "RobosuiteCondition": "benchmark",
+    "RobosuiteModelEstimator": "benchmark",
     "RobosuiteProtocol": "benchmark",
     "RobosuiteTrial": "benchmark",
     "make_robosuite_method": "benchmark",

@@ -15,10 +15,13 @@ relative to the gripper) or ``success``.
 Methods: ``binary`` (closed at once, done when the closure stops moving),
 ``fixed_force`` (the ZeroTouch rule with the true pad ``Fz`` and one target for every
 object), ``oracle`` (true ``Fz`` and the configuration's reference F*, the sensor
-oracle), ``estimated`` (paper-level estimate errors on the oracle) and ``estimator``
+oracle), ``estimated`` (paper-level estimate errors on the oracle), ``estimator``
 (a given ``estimator(obs) -> (fz_hat, fstar_hat)``, e.g. a decoder fed by the wrist
-camera). **No decoder trained on robosuite data exists yet**, so the learned method
-runs only with a user-supplied estimator; the result's ``notes`` say so.
+camera) and ``learned`` (a model folder, ``encoder/`` + ``decoder.safetensors``,
+run in Rust by :class:`RobosuiteModelEstimator` on what a robot has: the wrist
+image, the gripper closure and gravity). **No decoder trained on robosuite data
+ships with the package** (the bundled model is trained in zerotouch's MuJoCo
+scene), so ``learned`` needs a model folder; the result's ``notes`` say so.
 
 The reference F* of a configuration is the friction-limited grip force that
 carries the cube with both pads, with a safety factor, capped below its fragility
@@ -41,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from zerotouch.robosuite.env import CUBES, TABLE_TOP, CubeSpec, ZeroTouchWrapper, make_env
+from zerotouch.robosuite.env import CUBES, GRAVITY, TABLE_TOP, CubeSpec, ZeroTouchWrapper, make_env
 from zerotouch.sim.benchmark import BenchmarkResult, TrialLog, check_output_dir
 from zerotouch.sim.methods import BinaryClosure, Estimator, FixedForceEstimator, NoisyEstimator, OracleEstimator, ZeroTouchClosure
 from zerotouch.sim.protocol import TrialResult
@@ -52,6 +55,7 @@ __all__ = [
     "DEFAULT_METHODS",
     "METHOD_NAMES",
     "RobosuiteBenchmarkResult",
+    "RobosuiteModelEstimator",
     "RobosuiteCondition",
     "RobosuiteProtocol",
     "RobosuiteTrial",
@@ -94,15 +98,80 @@ CONDITIONS = {
 """Conditions of the robosuite benchmark."""
 
 DEFAULT_CONDITIONS = tuple(CONDITIONS)
-METHOD_NAMES = ("binary", "fixed_force", "oracle", "estimated", "estimator")
+METHOD_NAMES = ("binary", "fixed_force", "oracle", "estimated", "estimator", "learned")
 DEFAULT_METHODS = ("binary", "fixed_force", "oracle")
 """Methods of a default run (``estimator`` joins when one is given)."""
 
 LEARNED_GAP = (
-    "learned: no decoder trained on robosuite data exists yet; generate data with "
+    "learned: no decoder trained on robosuite data ships with the package (the bundled model "
+    "is trained in zerotouch's MuJoCo scene); generate data with "
     "zerotouch.robosuite.generate_robosuite_dataset, train with zerotouch.training and pass "
-    "the estimator to run_robosuite_benchmark(estimator=...)"
+    "the model folder (encoder/ + decoder.safetensors) as --model DIR "
+    "(run_robosuite_benchmark(model=...)), or an estimator to run_robosuite_benchmark(estimator=...)"
 )
+
+
+class RobosuiteModelEstimator:
+    """A model folder's encoder and decoder on robosuite's wrist image, reading only
+    what a robot has.
+
+    Each call builds a :class:`zerotouch.sim.estimator.RobotObservation` from the
+    wrapper's observation: the closure (``gripper``), gravity in the gripper frame
+    as a unit vector (the wrapper's m/s^2 divided by 9.81, as the datasets store
+    it), ``time``, ``tick``, ``phase`` and the wrist image; any other key (``fz``,
+    ``wrench``, ``fstar_ref``, ``object_position``, ...) raises
+    :class:`zerotouch.sim.estimator.PrivilegedFieldError`.
+
+    Args:
+        inner: ``inner(view) -> (fz_hat, fstar_hat)``, e.g. the
+            :class:`zerotouch.sim.estimator.ModelEstimator` of
+            :func:`zerotouch.sim.estimator.load_model_dir`.
+        image_size: the wrist image side the model reads, pixels.
+    """
+
+    def __init__(self, inner: Any, image_size: int) -> None:
+        self.inner = inner
+        self.image_size = int(image_size)
+
+    @classmethod
+    def load(cls, path: str | Path, *, num_threads: int | None = None) -> RobosuiteModelEstimator:
+        """Load a model folder (see :func:`zerotouch.sim.estimator.load_model_dir`)."""
+        from zerotouch.sim.estimator import load_model_dir
+
+        inner = load_model_dir(path, num_threads=num_threads)
+        return cls(inner, inner.image_size)
+
+    def reset(self, trial: Any = None) -> None:
+        """Start a trial (the trial, which holds the cube's hidden mass, is not passed on)."""
+        reset = getattr(self.inner, "reset", None)
+        if callable(reset):
+            reset()
+
+    def view(self, obs: dict[str, Any]) -> Any:
+        """The restricted view of one wrapper observation."""
+        from zerotouch.errors import InvalidInputError
+        from zerotouch.sim.estimator import RobotObservation
+
+        image = obs.get("image")
+        if image is None or tuple(np.shape(image)) != (self.image_size, self.image_size, 3):
+            found = None if image is None else tuple(np.shape(image))
+            raise InvalidInputError(
+                f"image: expected a ({self.image_size}, {self.image_size}, 3) wrist image (the model's size), found {found}"
+            )
+        frame = np.array(image, dtype=np.uint8)
+        values = {
+            "time": float(obs["time"]),
+            "tick": int(obs["tick"]),
+            "phase": str(obs["phase"]),
+            "gripper": float(obs["gripper"]),
+            "gravity": (np.asarray(obs["gravity"], np.float64) / GRAVITY).astype(np.float32),
+        }
+        return RobotObservation(values, lambda: frame)
+
+    def __call__(self, obs: dict[str, Any]) -> tuple[float, float]:
+        """``inner(view(obs))``: ``(fz_hat, fstar_hat)`` in N."""
+        fz_hat, fstar_hat = self.inner(self.view(obs))
+        return float(fz_hat), float(fstar_hat)
 
 
 @dataclass(frozen=True)
@@ -189,7 +258,7 @@ def make_robosuite_method(name: str, *, fixed_force: float, estimator: Estimator
     Args:
         name: method key.
         fixed_force: target of ``fixed_force``, N.
-        estimator: the callable of ``estimator``.
+        estimator: the callable of ``estimator`` and ``learned``.
         seed: noise seed of ``estimated``.
         step: closing increment per tick, closure units.
     """
@@ -202,13 +271,16 @@ def make_robosuite_method(name: str, *, fixed_force: float, estimator: Estimator
         est = OracleEstimator()
     elif name == "estimated":
         est = NoisyEstimator(seed=seed)
-    elif name == "estimator":
+    elif name in ("estimator", "learned"):
         if estimator is None:
             raise ValueError(LEARNED_GAP)
         est = estimator
     else:
         raise ValueError(f"methods: expected names from {list(METHOD_NAMES)}, found {name!r}")
-    return ZeroTouchClosure(est, name=name, step=step, timeout_steps=250, closing="command")
+    # A model is not run once the controller holds: without a slip margin its
+    # estimates are unused there.
+    return ZeroTouchClosure(est, name=name, step=step, timeout_steps=250, closing="command",
+                            estimate_while_holding=name != "learned")
 
 
 def _toward(target: np.ndarray, pos: np.ndarray, gain: float = 12.0) -> np.ndarray:
@@ -363,9 +435,11 @@ def run_robosuite_benchmark(
     robot: str = "Panda",
     gripper: str | None = None,
     estimator: Estimator | None = None,
+    model: str | Path | None = None,
+    num_threads: int | None = None,
     fixed_force: float | None = None,
     camera: bool | None = None,
-    image_size: int = 64,
+    image_size: int | None = None,
     protocol: RobosuiteProtocol | None = None,
     record: bool = False,
     progress: bool = True,
@@ -376,18 +450,22 @@ def run_robosuite_benchmark(
     Args:
         conditions: keys of :data:`CONDITIONS`.
         methods: keys of :data:`METHOD_NAMES`; default :data:`DEFAULT_METHODS`
-            (+ ``estimator`` when one is given).
+            (+ ``estimator`` when one is given, + ``learned`` when a model is).
         trials: trials per condition (1 to 10000).
         seed: benchmark seed.
         robot: robosuite robot.
         gripper: gripper type (None: the robot's default).
         estimator: ``estimator(obs) -> (fz_hat, fstar_hat)`` for ``estimator``; the
             observation is the wrapper's (``image`` is the wrist image).
+        model: the model folder of ``learned`` (``encoder/`` + ``decoder.safetensors``,
+            see :class:`RobosuiteModelEstimator`); required by ``learned``.
+        num_threads: Rust threads of that model (default: its own).
         fixed_force: target of ``fixed_force``, N; None: the reference F* of
             robosuite's own Lift cube (what one would fix after trying the task's
             object).
-        camera: render the wrist camera (default: only for ``estimator``).
-        image_size: wrist image side, pixels.
+        camera: render the wrist camera (default: only for ``estimator`` and ``learned``).
+        image_size: wrist image side, pixels (default: the model's for ``learned``, else 64;
+            ``learned`` needs the model's).
         protocol: protocol parameters.
         record: keep per-tick traces.
         progress: progress bar.
@@ -410,7 +488,7 @@ def run_robosuite_benchmark(
         if c not in CONDITIONS:
             raise ValueError(f"conditions: expected keys of {list(CONDITIONS)}, found {c!r}")
     if methods is None:
-        methods = list(DEFAULT_METHODS) + (["estimator"] if estimator is not None else [])
+        methods = list(DEFAULT_METHODS) + (["estimator"] if estimator is not None else []) + (["learned"] if model is not None else [])
     methods = list(methods)
     if not methods:
         raise ValueError(f"methods: expected at least one of {list(METHOD_NAMES)}, found none")
@@ -420,14 +498,24 @@ def run_robosuite_benchmark(
     notes = []
     if "estimator" in methods and estimator is None:
         raise ValueError(LEARNED_GAP)
-    if estimator is None:
+    learned = None
+    if "learned" in methods:
+        if model is None:
+            raise ValueError(LEARNED_GAP)
+        learned = RobosuiteModelEstimator.load(model, num_threads=num_threads)
+        if image_size is not None and image_size != learned.image_size:
+            raise ValueError(f"image_size: expected the model's wrist image size {learned.image_size}, found {image_size!r}")
+        image_size = learned.image_size
+    if image_size is None:
+        image_size = 64
+    if estimator is None and learned is None:
         notes.append(LEARNED_GAP)
     log = TrialLog(out) if out is not None else None
     if fixed_force is None:
         lift = CUBES["lift"]
         fixed_force = reference_fstar(lift.mass, lift.friction, lift.compression_limit, p)
     if camera is None:
-        camera = "estimator" in methods
+        camera = "estimator" in methods or "learned" in methods
     step = 0.0
     all_trials: list[TrialResult] = []
     refs: dict[tuple[str, int], float] = {}
@@ -445,7 +533,8 @@ def run_robosuite_benchmark(
                 refs[(c, i)] = reference_fstar(trial.cube.mass, trial.cube.friction, trial.cube.compression_limit, p)
                 done = []
                 for name in methods:
-                    method = make_robosuite_method(name, fixed_force=float(fixed_force), estimator=estimator, seed=seed + i, step=step)
+                    est = learned if name == "learned" else estimator
+                    method = make_robosuite_method(name, fixed_force=float(fixed_force), estimator=est, seed=seed + i, step=step)
                     done.append(run_robosuite_trial(w, trial, method, protocol=p, record=record))
                     bar.update(1)
                 all_trials += done

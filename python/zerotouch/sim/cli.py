@@ -53,7 +53,8 @@ def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
         "--methods",
         default=None,
         help=f"comma-separated methods (default {_DEFAULT_METHODS}; also learned "
-        "(a model folder, --model); --sim robosuite: binary,fixed_force,oracle, also estimated)",
+        "(a model folder, --model); --sim robosuite: binary,fixed_force,oracle, also estimated "
+        "and learned with --model DIR)",
     )
     p.add_argument(
         "--fixed-force",
@@ -65,7 +66,7 @@ def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
         "--model",
         default=None,
         help="model folder of the learned method (encoder/ + decoder.safetensors; "
-        "default: the bundled model)",
+        "default: the bundled model; --sim robosuite: required, no default)",
     )
     p.add_argument("--workers", type=int, default=None, help="processes (default 2; --sim robosuite: 1)")
     p.add_argument("--out", default=None, help="directory for table.md, trials.json (+ traces)")
@@ -143,11 +144,12 @@ def _run_robosuite(args: argparse.Namespace, conditions: list[str], methods: lis
             fixed_force=args.fixed_force,
             robot=args.robot,
             gripper=args.gripper,
+            model=args.model if "learned" in methods else None,
             record=args.record,
             progress=not args.no_progress,
             out=args.out,
         )
-    except ValueError as e:
+    except (ValueError, FileNotFoundError) as e:
         return _fail(str(e))
     print(result.table_markdown(outcomes=True))  # ends with the run's notes (e.g. the learned gap)
     print(f"{len(result.trials)} trials in {result.wall_time:.1f} s (seed {result.seed})")
