@@ -267,6 +267,15 @@ impl PackedWeight {
     }
 
     fn build(&mut self, k: usize, n: usize, get: impl Fn(usize, usize) -> f32) {
+        if let Some(v) = self.f32_panels(k, n) {
+            for j in 0..n {
+                let base = (j / 16) * k * 16 + j % 16;
+                for p in 0..k {
+                    v[base + p * 16] = get(j, p);
+                }
+            }
+            return;
+        }
         self.start(k, n);
         let np = round_up(n, NR);
         let data = std::mem::replace(&mut self.data, Data::WeightT(Vec::new()));
@@ -286,18 +295,7 @@ impl PackedWeight {
                 Data::WeightT(v)
             }
             KernelPath::Fp32Avx512 | KernelPath::Fp32Avx2 => {
-                let mut v = match data {
-                    Data::F32(v) => v,
-                    _ => Aligned::default(),
-                };
-                v.reset(np * k);
-                for j in 0..n {
-                    let base = (j / 16) * k * 16 + j % 16;
-                    for p in 0..k {
-                        v[base + p * 16] = get(j, p);
-                    }
-                }
-                Data::F32(v)
+                unreachable!("the fp32 panels are filled through f32_panels above")
             }
             KernelPath::AmxBf16 | KernelPath::Avx512Bf16 => {
                 let kp = round_up(k, KB);
