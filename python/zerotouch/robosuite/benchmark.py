@@ -159,14 +159,7 @@ class RobosuiteModelEstimator:
                 f"image: expected a ({self.image_size}, {self.image_size}, 3) wrist image (the model's size), found {found}"
             )
         frame = np.array(image, dtype=np.uint8)
-        values = {
-            "time": float(obs["time"]),
-            "tick": int(obs["tick"]),
-            "phase": str(obs["phase"]),
-            "gripper": float(obs["gripper"]),
-            "gravity": (np.asarray(obs["gravity"], np.float64) / GRAVITY).astype(np.float32),
-        }
-        return RobotObservation(values, lambda: frame)
+        return RobotObservation.of(obs, lambda: frame, gravity_scale=GRAVITY)
 
     def __call__(self, obs: dict[str, Any]) -> tuple[float, float]:
         """``inner(view(obs))``: ``(fz_hat, fstar_hat)`` in N."""

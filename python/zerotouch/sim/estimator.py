@@ -189,6 +189,20 @@ class RobotObservation:
         object.__setattr__(self, "_values", values)
         object.__setattr__(self, "_render", render)
 
+    @classmethod
+    def of(cls, obs: dict[str, Any], render: Any, *, gravity_scale: float = 1.0) -> RobotObservation:
+        """The view of a full observation: copies of its :data:`ROBOT_FIELDS`, with
+        ``gravity`` divided by ``gravity_scale`` (9.81 for an observation in m/s^2),
+        and ``render()`` as :meth:`wrist_rgb`."""
+        values = {
+            "time": float(obs["time"]),
+            "tick": int(obs["tick"]),
+            "phase": str(obs["phase"]),
+            "gripper": float(obs["gripper"]),
+            "gravity": (np.asarray(obs["gravity"], np.float64) / gravity_scale).astype(np.float32),
+        }
+        return cls(values, render)
+
     def __getitem__(self, key: str) -> Any:
         if key not in ROBOT_FIELDS:
             raise PrivilegedFieldError(
@@ -249,14 +263,7 @@ class RestrictedEstimator:
         """The restricted view of one full observation."""
         env = obs["env"]
         camera = self._camera
-        values = {
-            "time": float(obs["time"]),
-            "tick": int(obs["tick"]),
-            "phase": str(obs["phase"]),
-            "gripper": float(obs["gripper"]),
-            "gravity": np.array(obs["gravity"], dtype=np.float32),
-        }
-        return RobotObservation(values, lambda: camera.render(env))
+        return RobotObservation.of(obs, lambda: camera.render(env))
 
     def __call__(self, obs: dict[str, Any]) -> tuple[float, float]:
         """``inner(view(obs))``."""
