@@ -1,0 +1,185 @@
+"""What a model folder reads the grasp force from: the image or the closure.
+
+Two checks on a grasp dataset (``zerotouch generate``), per condition:
+
+1. **Swap test** (Rust only). At the strongest contact frame of each demonstration, the
+   model's ``F̂z`` from (a) that frame, (b) the image of the episode's first contact
+   frame with the current closure, and (c) the current image with the closure of the
+   first contact frame. A model that reads the force from the image keeps (a) in (c) and
+   falls to the contact force in (b); one that reads it from the closure does the reverse.
+2. **Image probe** (``--probe-minutes``, needs torch): a network trained for that long
+   on the training split's images alone (no closure, no gravity) to predict ``Fz``,
+   then evaluated on every split: how much of the force the image holds, whatever the
+   model folder does with it. ``--probe cnn`` (default) is a three-layer convolutional
+   network; ``--probe vit`` is the bundled encoder's architecture (a DINOv2 ViT,
+   ``--probe-patch``, ``--probe-hidden``, ``--probe-layers``; the mean of its patch
+   tokens through a small MLP).
+
+    python scripts/probe_force_reading.py --dataset grasp-data/ [--model DIR] [--probe-minutes 5]
+    python scripts/probe_force_reading.py --dataset grasp-data/ --probe vit --probe-layers 1 --probe-minutes 5
+
+Prints markdown tables (``--out FILE`` also writes them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from zerotouch.datasets import load_lerobot
+
+CONTACT_N = 0.5
+"""A frame is in contact when its true ``Fz`` is below ``-CONTACT_N`` (N)."""
+
+
+def swap_table(model_dir: Path, ds, splits: tuple[str, ...]) -> str:
+    """Markdown table of the swap test (means over each condition's demonstrations)."""
+    import zerotouch
+    from zerotouch.encoders import ModelEncoder
+
+    enc = ModelEncoder(model_dir / "encoder")
+    dec = zerotouch.ContactDecoder.load(str(model_dir / "decoder.safetensors"))
+    eps = ds.episodes
+
+    def fz_hat(image_idx: int, closure_idx: int, now: int) -> float:
+        tokens = enc(ds.images(np.array([image_idx])))
+        p = dec.predict(tokens, ds.gripper[[closure_idx]], ds.gravity[[now]])
+        return float(np.asarray(p.wrench)[0, 2])
+
+    rows: dict[tuple[str, str], list[tuple[float, ...]]] = {}
+    for i in range(len(eps)):
+        split, kind = str(eps["split"].iloc[i]), str(eps["kind"].iloc[i]) if "kind" in eps.columns else "demonstration"
+        if split not in splits or kind != "demonstration":
+            continue
+        idx = np.flatnonzero(ds.episode_index == eps["episode_index"].iloc[i])
+        contact = idx[ds.fz[idx] < -CONTACT_N]
+        if len(contact) < 2:
+            continue
+        first, strong = int(contact[0]), int(contact[np.argmin(ds.fz[contact])])
+        rows.setdefault((split, str(eps["condition"].iloc[i])), []).append(
+            (ds.fz[strong], fz_hat(strong, strong, strong), fz_hat(first, strong, strong),
+             fz_hat(strong, first, strong), ds.fz[first]))
+    lines = ["| split | condition | episodes | true Fz [N] | F̂z | F̂z, first-contact image | "
+             "F̂z, first-contact closure | true Fz at first contact |", "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for (split, cond), vals in sorted(rows.items()):
+        m = np.mean(np.asarray(vals), axis=0)
+        lines.append(f"| {split} | {cond} | {len(vals)} | " + " | ".join(f"{v:.2f}" for v in m) + " |")
+    return "\n".join(lines)
+
+
+def _probe_network(kind: str, image_size: int, patch: int, hidden: int, layers: int):
+    """The probe: ``uint8 (B, 3, H, W)`` images -> ``(B,)`` Fz."""
+    import torch
+    from torch import nn
+
+    if kind == "cnn":
+        cnn = nn.Sequential(
+            nn.Conv2d(3, 32, 3, padding=1), nn.GELU(),
+            nn.Conv2d(32, 32, 3, padding=1, stride=2), nn.GELU(),
+            nn.Conv2d(32, 64, 3, padding=1, stride=2), nn.GELU(),
+            nn.AdaptiveAvgPool2d((4, 4)), nn.Flatten(),
+            nn.Linear(1024, 128), nn.GELU(), nn.Linear(128, 1))
+        return lambda: cnn, lambda x: cnn(x.float() / 255.0).squeeze(1)
+    from transformers import Dinov2Model
+
+    from zerotouch.training import EncoderConfig
+
+    config = EncoderConfig(image_size=image_size, patch_size=patch, hidden_size=hidden, num_hidden_layers=layers,
+                           num_attention_heads=2 if hidden % 2 == 0 else 1)
+    vit = nn.ModuleDict({"encoder": Dinov2Model(config.to_transformers()),
+                         "head": nn.Sequential(nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, 1))})
+    mean = torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1)
+    std = torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1)
+
+    def forward(x):
+        tokens = vit["encoder"](pixel_values=(x.float() / 255.0 - mean) / std).last_hidden_state[:, 1:]
+        return vit["head"](tokens.mean(1)).squeeze(1)
+
+    return lambda: vit, forward
+
+
+def probe_table(ds, minutes: float, seed: int, threads: int, *, kind: str = "cnn", patch: int = 8,
+                hidden: int = 64, layers: int = 2) -> str:
+    """Markdown table of the image-only probe's contact-frame errors per split and condition."""
+    import torch
+    from torch import nn
+
+    torch.manual_seed(seed)
+    torch.set_num_threads(threads)
+    rng = np.random.default_rng(seed)
+    split = ds.episode_values("split")
+    cond = ds.episode_values("condition")
+    images = torch.from_numpy(np.ascontiguousarray(ds.images(np.arange(len(ds))))).permute(0, 3, 1, 2)
+    fz = torch.from_numpy(ds.fz.astype(np.float32))
+    module, net = _probe_network(kind, int(images.shape[-1]), patch, hidden, layers)
+    opt = torch.optim.AdamW(module().parameters(), lr=2e-3)
+    batch = 64 if kind == "cnn" else 32
+    train = np.flatnonzero(split == "train")
+    t0, steps = time.monotonic(), 0
+    while time.monotonic() - t0 < 60.0 * minutes:
+        b = torch.from_numpy(rng.choice(train, batch))
+        loss = nn.functional.smooth_l1_loss(net(images[b]), fz[b])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        steps += 1
+    module().eval()
+    with torch.no_grad():
+        pred = torch.cat([net(images[s:s + 512]) for s in range(0, len(ds), 512)]).numpy()
+    what = "CNN" if kind == "cnn" else f"DINOv2 ViT (patch {patch}, hidden {hidden}, {layers} layers)"
+    lines = [f"Image-only {what} probe: {steps} steps of batch {batch} in {minutes:g} min "
+             f"(contact frames, true Fz < -{CONTACT_N} N)",
+             "", "| split | condition | frames | mean abs Fz [N] | MAE [N] | relative | signed [N] |",
+             "|---|---|---:|---:|---:|---:|---:|"]
+    for s in ("train", "validation", "test"):
+        for c in sorted(set(cond[split == s])):
+            m = (split == s) & (cond == c) & (ds.fz < -CONTACT_N)
+            if not m.any():
+                continue
+            err = pred[m] - ds.fz[m]
+            mean = float(np.abs(ds.fz[m]).mean())
+            lines.append(f"| {s} | {c} | {int(m.sum())} | {mean:.2f} | {np.abs(err).mean():.2f} | "
+                         f"{100 * np.abs(err).mean() / mean:.1f} % | {err.mean():+.2f} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--dataset", type=Path, required=True, help="LeRobot v3 grasp dataset (zerotouch generate)")
+    parser.add_argument("--model", type=Path, default=None, help="model folder (default: the bundled one)")
+    parser.add_argument("--splits", default="validation,test", help="splits of the swap test, comma-separated")
+    parser.add_argument("--probe-minutes", type=float, default=0.0, help="train the image-only probe this long (0: skip)")
+    parser.add_argument("--probe", choices=("cnn", "vit"), default="cnn", help="the image probe's network")
+    parser.add_argument("--probe-patch", type=int, default=8, help="vit probe: patch side, pixels")
+    parser.add_argument("--probe-hidden", type=int, default=64, help="vit probe: token width")
+    parser.add_argument("--probe-layers", type=int, default=2, help="vit probe: transformer layers")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--out", type=Path, default=None, help="also write the tables to this file")
+    args = parser.parse_args(argv)
+    if args.probe_minutes < 0 or args.probe_minutes > 600:
+        parser.error(f"--probe-minutes: expected 0 to 600, found {args.probe_minutes}")
+    for name in ("probe_patch", "probe_hidden", "probe_layers"):
+        if not 1 <= getattr(args, name) <= 1024:
+            parser.error(f"--{name.replace('_', '-')}: expected 1 to 1024, found {getattr(args, name)}")
+    from zerotouch.data import bundled_model_dir
+
+    model = args.model if args.model is not None else bundled_model_dir()
+    ds = load_lerobot(args.dataset)
+    parts = [f"Swap test, model {model}:", "", swap_table(model, ds, tuple(args.splits.split(",")))]
+    if args.probe_minutes > 0:
+        parts += ["", probe_table(ds, args.probe_minutes, args.seed, args.threads, kind=args.probe,
+                                  patch=args.probe_patch, hidden=args.probe_hidden, layers=args.probe_layers)]
+    text = "\n".join(parts)
+    print(text)
+    if args.out is not None:
+        args.out.write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
