@@ -135,14 +135,15 @@ def main() -> int:
     parser.add_argument("--no-content-variants", dest="content_variants", action="store_false",
                         help="when generating the dataset, leave out the hidden-content training objects "
                              "(the bundled model's data has them: zerotouch generate --content-variants)")
-    parser.add_argument("--stage1-minutes", type=float, default=28.0, help="wall-time budget of the joint training")
+    parser.add_argument("--stage1-minutes", type=float, default=20.0, help="wall-time budget of the joint training")
     parser.add_argument("--stage2-minutes", type=float, default=12.0, help="wall-time budget of the five ablation variants together")
     parser.add_argument("--epochs", type=int, default=40, help="upper bound on stage-1 epochs")
     parser.add_argument("--stage2-epochs", type=int, default=30)
     parser.add_argument("--stride", type=int, default=1, help="train on every n-th frame (consecutive frames are near-duplicates)")
     parser.add_argument("--val-stride", type=int, default=3)
+    parser.add_argument("--patch", type=int, default=8, help="encoder patch side, pixels (divides the image size)")
     parser.add_argument("--hidden", type=int, default=64)
-    parser.add_argument("--layers", type=int, default=2)
+    parser.add_argument("--layers", type=int, default=1)
     parser.add_argument("--heads", type=int, default=2, help="encoder attention heads")
     parser.add_argument("--dim", type=int, default=64)
     parser.add_argument("--depth", type=int, default=1)
@@ -150,7 +151,7 @@ def main() -> int:
     parser.add_argument("--gripper-jitter", type=float, default=0.08,
                         help="uniform offset (closure units) added to the training frames' gripper input "
                              "(zerotouch.training.TrainConfig.gripper_jitter; 0 for none)")
-    parser.add_argument("--fstar-safety", type=float, default=0.9,
+    parser.add_argument("--fstar-safety", type=float, default=0.95,
                         help="asymmetry of the F* loss (zerotouch.training.TrainConfig.fstar_safety; 0.5 for none)")
     parser.add_argument("--pooled-weight", type=float, default=0.0,
                         help="full only: weight of the pooled-readout loss (zerotouch.training.TrainConfig.pooled_weight)")
@@ -158,6 +159,8 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--variants", nargs="*", default=list(VARIANTS))
+    parser.add_argument("--stage1-from", type=Path, default=None,
+                        help="skip stage 1: reuse the encoder, full decoder and stage-1 record of a folder this script wrote")
     parser.add_argument("--compare", action="store_true", help="also train the pretrained-and-frozen encoder recipe")
     parser.add_argument("--compare-minutes", type=float, default=6.0, help="budget of each recipe in the comparison")
     parser.add_argument("--bootstrap", type=int, default=2000)
@@ -196,7 +199,7 @@ def main() -> int:
         timings["load"] = round(time.perf_counter() - t0, 1)
         print(f"dataset {root}: {len(tr)} train / {len(va)} validation frames (image {image_size} px), {timings['load']:.0f} s", flush=True)
 
-        enc_cfg = EncoderConfig(image_size=image_size, hidden_size=args.hidden, num_hidden_layers=args.layers,
+        enc_cfg = EncoderConfig(image_size=image_size, patch_size=args.patch, hidden_size=args.hidden, num_hidden_layers=args.layers,
                                 num_attention_heads=args.heads)
         cfg = TrainConfig(variant="full", dim=args.dim, depth=args.depth, epochs=args.epochs, seed=args.seed, batch_size=args.batch_size,
                           eval_every=args.eval_every, threads=args.threads, time_budget=60.0 * args.stage1_minutes,
@@ -217,26 +220,42 @@ def main() -> int:
             record["encoder_comparison"] = _compare(tr, va, enc_cfg, cfg, args)
             timings["compare"] = round(time.perf_counter() - t0, 1)
 
-        # stage 1: encoder + full decoder, end to end
-        t0 = time.perf_counter()
-        res = train_joint(tr, va, cfg, enc_cfg, log=lambda line: print("stage1", line, flush=True))
-        timings["stage1"] = round(time.perf_counter() - t0, 1)
         out: Path = args.out
-        if out.exists():
-            shutil.rmtree(out)
-        (out / "ablation").mkdir(parents=True)
-        res.encoder.save_pretrained(out / "encoder", safe_serialization=True)
-        res.export(out / "decoder.safetensors")
-        record["stage1"] = {"config": asdict(cfg), "best_epoch": res.best_epoch, "steps": res.steps,
-                            "seconds": round(res.seconds, 1), "history": res.history,
-                            "validation": selection_score(predict_torch(res.model, va, encoder=res.encoder), va)}
-        print(f"stage 1 done in {res.seconds:.0f} s, selected epoch {res.best_epoch:.2f}: {record['stage1']['validation']}", flush=True)
+        if args.stage1_from is not None:
+            # stage 1 of an earlier run of this script: its encoder, full decoder and record
+            encoder, stage1 = _load_stage1(args.stage1_from, va)
+            record["encoder"]["config"] = stage1.pop("encoder_config")
+            if out.exists():
+                shutil.rmtree(out)
+            (out / "ablation").mkdir(parents=True)
+            shutil.copytree(args.stage1_from / "encoder", out / "encoder")
+            shutil.copyfile(args.stage1_from / "decoder.safetensors", out / "decoder.safetensors")
+            record["stage1"] = stage1
+            timings["stage1"] = stage1.get("seconds", 0.0)
+            print(f"stage 1 from {args.stage1_from}: {stage1['validation']}", flush=True)
+        else:
+            # stage 1: encoder + full decoder, end to end
+            t0 = time.perf_counter()
+            res = train_joint(tr, va, cfg, enc_cfg, log=lambda line: print("stage1", line, flush=True))
+            timings["stage1"] = round(time.perf_counter() - t0, 1)
+            if out.exists():
+                shutil.rmtree(out)
+            (out / "ablation").mkdir(parents=True)
+            res.encoder.save_pretrained(out / "encoder", safe_serialization=True)
+            res.export(out / "decoder.safetensors")
+            encoder = res.encoder
+            record["stage1"] = {"config": asdict(cfg), "best_epoch": res.best_epoch, "steps": res.steps,
+                                "seconds": round(res.seconds, 1), "history": res.history,
+                                "validation": selection_score(predict_torch(res.model, va, encoder=res.encoder), va)}
+            print(f"stage 1 done in {res.seconds:.0f} s, selected epoch {res.best_epoch:.2f}: {record['stage1']['validation']}", flush=True)
+        # written now, so that a stopped run keeps its stage 1 (--stage1-from reads it)
+        (out / "training.json").write_text(json.dumps(record | {"timings_seconds": timings}, indent=1, default=float))
 
         # stage 2: frozen encoder, cached tokens, the five variants
         t0 = time.perf_counter()
         assert va.images is not None
-        tr_t = tr.with_visual(encode_images(tr.images, res.encoder))
-        va_t = va.with_visual(encode_images(va.images, res.encoder))
+        tr_t = tr.with_visual(encode_images(tr.images, encoder))
+        va_t = va.with_visual(encode_images(va.images, encoder))
         timings["cache_tokens"] = round(time.perf_counter() - t0, 1)
         record["ablation"] = {}
         share = {v: _STAGE2_SHARE.get(v, 1.0) for v in args.variants}
@@ -283,6 +302,33 @@ def main() -> int:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
     return 0
+
+
+def _load_stage1(folder: Path, va: TrainingData) -> tuple[Any, dict[str, Any]]:
+    """The encoder and stage-1 record of a model folder written by this script.
+
+    The record is the folder's ``training.json`` ``stage1`` entry (``config``, ``steps``,
+    ``history``, ...); its validation score is computed again here on ``va``, and the
+    encoder's size is read from its ``config.json``.
+    """
+    from transformers import Dinov2Model
+
+    from zerotouch.nn import from_checkpoint
+
+    for name in ("encoder/config.json", "decoder.safetensors", "training.json"):
+        if not (folder / name).is_file():
+            raise SystemExit(f"--stage1-from: expected a model folder with {name}, found none in {folder}")
+    stage1 = json.loads((folder / "training.json").read_text()).get("stage1")
+    if not isinstance(stage1, dict):
+        raise SystemExit(f"--stage1-from: {folder / 'training.json'} has no stage1 record")
+    encoder = Dinov2Model.from_pretrained(folder / "encoder").eval()
+    decoder = from_checkpoint(folder / "decoder.safetensors").eval()
+    c = encoder.config
+    enc_cfg = EncoderConfig(image_size=c.image_size, patch_size=c.patch_size, hidden_size=c.hidden_size,
+                            num_hidden_layers=c.num_hidden_layers, num_attention_heads=c.num_attention_heads,
+                            mlp_ratio=c.mlp_ratio, layerscale_value=c.layerscale_value)
+    return encoder, stage1 | {"from": str(folder), "encoder_config": asdict(enc_cfg),
+                              "validation": selection_score(predict_torch(decoder, va, encoder=encoder), va)}
 
 
 def _compare(tr: TrainingData, va: TrainingData, enc_cfg: EncoderConfig, cfg: TrainConfig, args: Any) -> dict[str, Any]:
