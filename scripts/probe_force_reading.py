@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from zerotouch.datasets import load_lerobot
 
@@ -45,10 +46,11 @@ def swap_table(model_dir: Path, ds, splits: tuple[str, ...]) -> str:
     dec = zerotouch.ContactDecoder.load(str(model_dir / "decoder.safetensors"))
     eps = ds.episodes
 
-    def fz_hat(image_idx: int, closure_idx: int, now: int) -> float:
-        tokens = enc(ds.images(np.array([image_idx])))
-        p = dec.predict(tokens, ds.gripper[[closure_idx]], ds.gravity[[now]])
-        return float(np.asarray(p.wrench)[0, 2])
+    def swapped(first: int, strong: int) -> NDArray[np.float32]:
+        """F̂z of (strong image, strong closure), (first image, strong closure), (strong image, first closure)."""
+        tokens = enc(ds.images(np.array([strong, first])))
+        p = dec.predict(tokens[[0, 1, 0]], ds.gripper[[strong, strong, first]], ds.gravity[[strong] * 3])
+        return np.asarray(p.wrench)[:, 2]
 
     rows: dict[tuple[str, str], list[tuple[float, ...]]] = {}
     for i in range(len(eps)):
@@ -61,8 +63,7 @@ def swap_table(model_dir: Path, ds, splits: tuple[str, ...]) -> str:
             continue
         first, strong = int(contact[0]), int(contact[np.argmin(ds.fz[contact])])
         rows.setdefault((split, str(eps["condition"].iloc[i])), []).append(
-            (ds.fz[strong], fz_hat(strong, strong, strong), fz_hat(first, strong, strong),
-             fz_hat(strong, first, strong), ds.fz[first]))
+            (ds.fz[strong], *swapped(first, strong), ds.fz[first]))
     lines = ["| split | condition | episodes | true Fz [N] | F̂z | F̂z, first-contact image | "
              "F̂z, first-contact closure | true Fz at first contact |", "|---|---|---:|---:|---:|---:|---:|---:|"]
     for (split, cond), vals in sorted(rows.items()):
