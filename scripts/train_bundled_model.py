@@ -151,6 +151,9 @@ def main() -> int:
     parser.add_argument("--gripper-jitter", type=float, default=0.08,
                         help="uniform offset (closure units) added to the training frames' gripper input "
                              "(zerotouch.training.TrainConfig.gripper_jitter; 0 for none)")
+    parser.add_argument("--contact-jitter", type=float, default=0.0,
+                        help="offset on the contact frames' gripper input instead of --gripper-jitter "
+                             "(zerotouch.training.TrainConfig.contact_jitter; 0: they get --gripper-jitter)")
     parser.add_argument("--fstar-safety", type=float, default=0.95,
                         help="asymmetry of the F* loss (zerotouch.training.TrainConfig.fstar_safety; 0.5 for none)")
     parser.add_argument("--pooled-weight", type=float, default=0.0,
@@ -203,7 +206,7 @@ def main() -> int:
                                 num_attention_heads=args.heads)
         cfg = TrainConfig(variant="full", dim=args.dim, depth=args.depth, epochs=args.epochs, seed=args.seed, batch_size=args.batch_size,
                           eval_every=args.eval_every, threads=args.threads, time_budget=60.0 * args.stage1_minutes,
-                          gripper_jitter=args.gripper_jitter, fstar_safety=args.fstar_safety,
+                          gripper_jitter=args.gripper_jitter, contact_jitter=args.contact_jitter, fstar_safety=args.fstar_safety,
                           pooled_weight=args.pooled_weight)
         record: dict[str, Any] = {
             "format": "zerotouch-model-folder", "version": 1,
@@ -263,7 +266,7 @@ def main() -> int:
             vcfg = TrainConfig(variant=v, dim=args.dim, depth=args.depth, epochs=args.stage2_epochs, seed=args.seed,
                                batch_size=args.batch_size, eval_every=args.eval_every, threads=args.threads,
                                time_budget=60.0 * args.stage2_minutes * share[v] / sum(share.values()),
-                               gripper_jitter=args.gripper_jitter, fstar_safety=args.fstar_safety,
+                               gripper_jitter=args.gripper_jitter, contact_jitter=args.contact_jitter, fstar_safety=args.fstar_safety,
                                pooled_weight=args.pooled_weight)
             r = train(tr_t, va_t, vcfg, log=functools.partial(print, "stage2", v, flush=True))
             r.export(out / "ablation" / f"{v}.safetensors")

@@ -7,7 +7,6 @@ its preprocessing), the PyTorch twin for the decoder, numpy loops for the goals.
 from __future__ import annotations
 
 import json
-
 from types import SimpleNamespace
 
 import numpy as np
@@ -139,17 +138,42 @@ def test_gripper_jitter_offsets_only_the_training_input() -> None:
     from zerotouch.training import TrainConfig, _gripper_input
 
     grip = np.linspace(0, 1, 4000, dtype=np.float32)
+    data = SimpleNamespace(gripper=grip, wrench=np.zeros((4000, 6), np.float32))
     idx = np.arange(0, 4000, 2)
-    exact = _gripper_input(grip, idx, TrainConfig(), np.random.default_rng(0)).numpy()
+    exact = _gripper_input(data, idx, TrainConfig(), np.random.default_rng(0)).numpy()  # type: ignore[arg-type]
     np.testing.assert_array_equal(exact, grip[idx])
-    noisy = _gripper_input(grip, idx, TrainConfig(gripper_jitter=0.08), np.random.default_rng(0)).numpy()
+    noisy = _gripper_input(data, idx, TrainConfig(gripper_jitter=0.08), np.random.default_rng(0)).numpy()  # type: ignore[arg-type]
     d = noisy - grip[idx]
     assert noisy.dtype == np.float32 and np.abs(d).max() <= 0.08 + 1e-6
     # uniform on [-0.08, 0.08]: mean ~0, standard deviation 0.08 / sqrt(3)
     assert abs(d.mean()) < 0.006 and d.std() == pytest.approx(0.08 / np.sqrt(3), rel=0.08)
-    for bad in (-0.1, 1.5, float("nan"), True, "0.1"):
-        with pytest.raises(ValueError, match="gripper_jitter"):
-            TrainConfig(gripper_jitter=bad)  # type: ignore[arg-type]
+    for name in ("gripper_jitter", "contact_jitter"):
+        for bad in (-0.1, 1.5, float("nan"), True, "0.1"):
+            with pytest.raises(ValueError, match=name):
+                TrainConfig(**{name: bad})
+
+
+def test_contact_jitter_widens_only_the_contact_frames() -> None:
+    """TrainConfig.contact_jitter: +-c on frames with |Fz| > 0.2 N, +-gripper_jitter elsewhere."""
+    from zerotouch.training import TrainConfig, _gripper_input
+
+    n = 6000
+    grip = np.full(n, 0.5, np.float32)
+    wrench = np.zeros((n, 6), np.float32)
+    fz = np.resize(np.array([0.0, -0.1, -0.2, -0.21, -3.0, 0.5], np.float32), n)
+    wrench[:, 2] = fz
+    data = SimpleNamespace(gripper=grip, wrench=wrench)
+    idx = np.arange(n)
+    cfg = TrainConfig(gripper_jitter=0.05, contact_jitter=0.3)
+    d = _gripper_input(data, idx, cfg, np.random.default_rng(1)).numpy() - grip  # type: ignore[arg-type]
+    contact = np.abs(fz) > 0.2  # -0.21, -3.0 and +0.5 N (by magnitude)
+    assert np.abs(d[~contact]).max() <= 0.05 + 1e-6
+    assert np.abs(d[contact]).max() <= 0.3 + 1e-6 and np.abs(d[contact]).max() > 0.25
+    assert d[contact].std() == pytest.approx(0.3 / np.sqrt(3), rel=0.08)
+    assert d[~contact].std() == pytest.approx(0.05 / np.sqrt(3), rel=0.08)
+    # contact_jitter alone leaves the other frames exact
+    d0 = _gripper_input(data, idx, TrainConfig(contact_jitter=0.3), np.random.default_rng(1)).numpy() - grip  # type: ignore[arg-type]
+    assert (d0[~contact] == 0).all() and (d0[contact] != 0).all()
 
 
 def test_fstar_safety_reaches_the_loss() -> None:

@@ -48,6 +48,9 @@ from numpy.typing import NDArray
 from zerotouch._checks import fraction
 from zerotouch.datasets.lerobot import GraspDataset
 
+#: A frame is in contact when its recorded |Fz| exceeds this (N; the metrics' default).
+CONTACT_THRESHOLD = 0.2
+
 __all__ = [
     "EncoderConfig",
     "TrainConfig",
@@ -141,6 +144,12 @@ class TrainConfig:
             image shows of the fingers (their deflection gauges) instead of memorising
             each training object's closure-to-force curve, which does not transfer to
             an unseen object.
+        contact_jitter: half-width of the offset on the contact frames (recorded
+            ``|Fz| > 0.2`` N) instead of ``gripper_jitter``, closure units (0: those
+            frames get ``gripper_jitter`` too). A wide offset on the contact frames
+            alone (0.25 -> +-14 N in the sim) hides the closure's force reading where
+            there is force to read, while the approach frames, whose predictions the
+            controller's latched F* reads, keep the closure as it is.
         fstar_safety: asymmetry of the F* loss, in (0, 1) (0.5: the plain smooth L1;
             :func:`zerotouch.nn.fstar_loss`). Above 0.5 asking for too little
             compression costs more than asking for too much, so where the image
@@ -174,6 +183,7 @@ class TrainConfig:
     eval_every: int = 1
     augment: bool = True
     gripper_jitter: float = 0.0
+    contact_jitter: float = 0.0
     fstar_safety: float = 0.5
     pooled_weight: float = 0.0
     seed: int = 0
@@ -181,6 +191,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         fraction("gripper_jitter", self.gripper_jitter)
+        fraction("contact_jitter", self.contact_jitter)
         fraction("fstar_safety", self.fstar_safety, open_interval=True)
         fraction("pooled_weight", self.pooled_weight)
 
@@ -294,13 +305,21 @@ def _augment(images: NDArray[np.uint8], rng: np.random.Generator) -> NDArray[np.
     return np.clip(x + 0.5, 0, 255).astype(np.uint8)
 
 
-def _gripper_input(gripper: NDArray[np.float32], idx: NDArray[np.int64], config: TrainConfig, rng: np.random.Generator) -> Any:
-    """The training step's gripper input: ``gripper[idx]`` plus ``TrainConfig.gripper_jitter`` noise."""
+def _gripper_input(data: TrainingData, idx: NDArray[np.int64], config: TrainConfig, rng: np.random.Generator) -> Any:
+    """The training step's gripper input: ``data.gripper[idx]`` plus the configured noise.
+
+    Uniform offsets of half-width ``TrainConfig.gripper_jitter``, or
+    ``TrainConfig.contact_jitter`` (when set) on the contact frames
+    (``|Fz| > CONTACT_THRESHOLD``).
+    """
     import torch
 
-    g = gripper[idx]
-    if config.gripper_jitter > 0.0:
-        g = (g + rng.uniform(-config.gripper_jitter, config.gripper_jitter, g.shape)).astype(np.float32)
+    g = data.gripper[idx]
+    width = np.full(g.shape, config.gripper_jitter, dtype=np.float32)
+    if config.contact_jitter > 0.0:
+        width[np.abs(data.wrench[idx, 2]) > CONTACT_THRESHOLD] = config.contact_jitter
+    if (width > 0.0).any():
+        g = (g + width * rng.uniform(-1.0, 1.0, g.shape)).astype(np.float32)
     return torch.from_numpy(np.ascontiguousarray(g))
 
 
@@ -414,7 +433,7 @@ def _episode_mae(pred: NDArray[Any], target: NDArray[Any], episode: NDArray[Any]
     return float(np.mean(np.bincount(inv, weights=err) / np.bincount(inv)))
 
 
-def selection_score(pred: dict[str, NDArray[np.float32]], data: TrainingData, contact_threshold: float = 0.2) -> dict[str, float]:
+def selection_score(pred: dict[str, NDArray[np.float32]], data: TrainingData, contact_threshold: float = CONTACT_THRESHOLD) -> dict[str, float]:
     """Validation scores used for checkpoint selection.
 
     ``fz_mae``: episode-averaged ``Fz`` MAE on the contact frames
@@ -623,7 +642,7 @@ def train(
     def step(idx: NDArray[np.int64]) -> dict[str, float]:
         model.train()
         out = model(
-            torch.from_numpy(vis[idx].astype(np.float32)), _gripper_input(train_data.gripper, idx, config, rng),
+            torch.from_numpy(vis[idx].astype(np.float32)), _gripper_input(train_data, idx, config, rng),
             torch.from_numpy(train_data.gravity[idx]), pooled_readout=config.pooled_readout,
         )
         loss, terms = _loss_terms(model, out, train_data, idx, config)
@@ -683,7 +702,7 @@ def train_joint(
         img = _augment(images[idx], rng) if config.augment else images[idx]
         tokens = enc(pixel_values=pixel_values(img)).last_hidden_state[:, 1:]
         out = model(
-            tokens, _gripper_input(train_data.gripper, idx, config, rng), torch.from_numpy(train_data.gravity[idx]),
+            tokens, _gripper_input(train_data, idx, config, rng), torch.from_numpy(train_data.gravity[idx]),
             pooled_readout=config.pooled_readout,
         )
         loss, terms = _loss_terms(model, out, train_data, idx, config)
