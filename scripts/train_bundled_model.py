@@ -14,7 +14,9 @@ and the test split is evaluated with the Rust encoder + decoder
                                                      # hidden-content training objects
 
 Writes ``DIR/encoder/`` (``Dinov2Model.save_pretrained``), ``DIR/decoder.safetensors``,
-``DIR/ablation/<variant>.safetensors`` and ``DIR/training.json``. ``--compare`` also
+``DIR/ablation/<variant>.safetensors``, ``DIR/controller.json`` (the grip safety factor
+``fstar_scale`` calibrated on the validation episodes, ``--fstar-coverage``) and
+``DIR/training.json``. ``--compare`` also
 trains the alternative encoder recipe (masked-patch pretraining on the images, then
 frozen) at the same decoder size and records both in ``training.json``.
 """
@@ -40,6 +42,7 @@ from zerotouch.training import (
     EncoderConfig,
     TrainConfig,
     TrainingData,
+    calibrate_folder_fstar_scale,
     encode_images,
     predict_torch,
     prepare,
@@ -158,6 +161,9 @@ def main() -> int:
                         help="asymmetry of the F* loss (zerotouch.training.TrainConfig.fstar_safety; 0.5 for none)")
     parser.add_argument("--pooled-weight", type=float, default=0.0,
                         help="full only: weight of the pooled-readout loss (zerotouch.training.TrainConfig.pooled_weight)")
+    parser.add_argument("--fstar-coverage", type=float, default=0.95,
+                        help="calibrate the folder's grip safety factor (controller.json fstar_scale) on the validation "
+                             "episodes to this coverage (zerotouch.training.calibrate_folder_fstar_scale; 0: none)")
     parser.add_argument("--eval-every", type=int, default=6, help="validation passes per epoch (selection candidates)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
@@ -285,6 +291,11 @@ def main() -> int:
         print(record["decoder"], flush=True)
         timings["training_total"] = round(time.perf_counter() - t_start, 1)
         record["timings_seconds"] = timings
+        if args.fstar_coverage > 0:
+            # the grip safety factor of controller.json, on the validation split (every frame)
+            record["controller"] = calibrate_folder_fstar_scale(out, ds.split("validation"), coverage=args.fstar_coverage)
+            print(f"controller.json: fstar_scale {record['controller']['fstar_scale']} "
+                  f"(coverage {args.fstar_coverage} of {record['controller']['calibration']['episodes']} validation episodes)", flush=True)
         record["latency_ms_batch1_2threads"] = _latency(out, image_size)
         (out / "training.json").write_text(json.dumps(record, indent=1, default=float))
 

@@ -31,6 +31,7 @@ class ReferenceController:
         open_position: float = 0.0,
         fstar_window: int = 5,
         fstar_bounds: tuple[float, float] = (-40.0, -0.05),
+        fstar_scale: float = 1.0,
         confirm_frames: int = 1,
         slip_margin: float | None = None,
         timeout_steps: int | None = None,
@@ -40,6 +41,7 @@ class ReferenceController:
         self.open = open_position
         self.window = fstar_window
         self.bounds = fstar_bounds
+        self.scale = fstar_scale
         self.confirm_frames = confirm_frames
         self.slip_margin = slip_margin
         self.timeout_steps = timeout_steps
@@ -81,7 +83,7 @@ class ReferenceController:
             self.held = self.last
             self._go(self.calls, "fault", "no_target")
             return
-        m = statistics.median(self.preds)
+        m = self.scale * statistics.median(self.preds)
         self.target = min(max(m, self.bounds[0]), self.bounds[1])
         self.run = 0
         self.closing_calls = 0
@@ -346,7 +348,7 @@ def test_config_getters_and_replay_config() -> None:
     )
     assert ctl.config == {
         "step": 0.02, "closed_position": 0.0, "open_position": 0.08, "fstar_window": 3,
-        "fstar_bounds": (-20.0, -0.1), "confirm_frames": 2, "slip_margin": 0.3,
+        "fstar_bounds": (-20.0, -0.1), "fstar_scale": 1.0, "confirm_frames": 2, "slip_margin": 0.3,
         "timeout_steps": 50, "closing": "measured",
     }
     assert (ctl.step_size, ctl.closed_position, ctl.open_position) == (0.02, 0.0, 0.08)
@@ -369,6 +371,10 @@ def test_config_getters_and_replay_config() -> None:
         ({"open_position": INF}, "open_position"),
         ({"fstar_bounds": (-1.0, -2.0)}, "fstar_bounds"),
         ({"fstar_bounds": (NAN, -2.0)}, "fstar_bounds"),
+        ({"fstar_scale": 0.0}, "fstar_scale"),
+        ({"fstar_scale": -1.5}, "fstar_scale"),
+        ({"fstar_scale": 10.5}, "fstar_scale"),
+        ({"fstar_scale": NAN}, "fstar_scale"),
         ({"fstar_window": 0}, "fstar_window"),
         ({"fstar_window": -2}, "fstar_window"),
         ({"confirm_frames": 0}, "confirm_frames"),
@@ -384,6 +390,24 @@ def test_bad_configuration_names_the_parameter(kwargs: dict[str, Any], name: str
         TerminationController(**{**base, **kwargs})
 
 
+def test_fstar_scale_multiplies_the_median_before_the_clamp() -> None:
+    """Hand-computed: median(-2, -4, -6, -8) = -5; x1.5 = -7.5; clamped to -7 by (-7, -0.05)."""
+    for scale, bounds, expected in [(1.5, (-40.0, -0.05), -7.5), (1.5, (-7.0, -0.05), -7.0),
+                                    (0.5, (-40.0, -0.05), -2.5), (1.0, (-40.0, -0.05), -5.0)]:
+        ctl = TerminationController(step=0.1, closed_position=1.0, fstar_window=4,
+                                    fstar_scale=scale, fstar_bounds=bounds)
+        for f in (-2.0, -4.0, NAN, -6.0, -8.0):
+            ctl.step(0.0, f, 0.0)
+        ctl.start_closing()
+        assert ctl.target == expected and ctl.fstar_scale == scale
+        # it closes while F̂z is above the scaled target and stops once it reaches it
+        assert ctl.step(expected + 0.5, 0.0, 0.0) == pytest.approx(0.1) and ctl.state == "closing"
+        ctl.step(expected, 0.0, 0.1)
+        assert ctl.state == "holding"
+    assert TerminationController(step=0.1, closed_position=1.0).fstar_scale == 1.0
+    assert zerotouch.control.MAX_FSTAR_SCALE == 10.0
+
+
 def test_keywords_are_required() -> None:
     with pytest.raises(TypeError):
         TerminationController(0.1, 1.0)  # type: ignore[misc]
@@ -395,6 +419,8 @@ CONFIGS = [
     {"step": 0.05, "closed_position": 1.0},
     {"step": 0.07, "closed_position": 0.0, "open_position": 1.0, "fstar_window": 2},
     {"step": 0.1, "closed_position": 1.0, "confirm_frames": 2, "slip_margin": 0.2},
+    {"step": 0.05, "closed_position": 1.0, "fstar_scale": 1.7, "fstar_bounds": (-4.0, -0.2)},
+    {"step": 0.05, "closed_position": 1.0, "fstar_scale": 0.6, "fstar_window": 3},
     {"step": 0.03, "closed_position": 0.5, "open_position": -0.5, "timeout_steps": 7,
      "fstar_bounds": (-1.5, -0.3), "confirm_frames": 3, "slip_margin": 0.0},
 ]
@@ -537,3 +563,79 @@ def test_closing_steps_from_the_measured_position_even_outside_the_range() -> No
     rev.step(0.0, -2.0, 1.0)
     rev.start_closing()
     assert rev.step(0.0, 0.0, 1.1) == pytest.approx(0.85)
+
+
+# ------------------------------------------------- grip safety calibration
+
+
+def test_calibrate_fstar_scale_hand_computed() -> None:
+    from zerotouch.control import calibrate_fstar_scale
+
+    pred, ref = [-2.0, -4.0, -5.0, -10.0], [-3.0, -4.0, -4.0, -12.0]  # ratios 1.5, 1.0, 0.8, 1.2
+    assert calibrate_fstar_scale(pred, ref, coverage=0.75) == 1.5  # rank ceil(5 * 0.75) = 4 of 4
+    assert calibrate_fstar_scale(pred, ref, coverage=0.6) == 1.2  # rank 3
+    assert calibrate_fstar_scale(pred, ref, coverage=0.2) == 0.8  # rank 1: below 1 scales down
+    # a prediction asking for no compression is never covered
+    assert calibrate_fstar_scale([0.5, -4.0, -5.0, -10.0], ref, coverage=0.6) == 1.2
+    with pytest.raises(ValueError, match="fstar_scale"):
+        calibrate_fstar_scale([0.5, -4.0, -5.0, -10.0], ref, coverage=0.75)
+
+
+@pytest.mark.parametrize(
+    "pred,ref,coverage,name",
+    [
+        ([-1.0, -2.0], [-1.0], 0.5, "fstar_pred"),
+        ([], [], 0.5, "fstar_pred"),
+        ([-1.0, -2.0], [-1.0, 0.5], 0.5, "fstar_reference"),
+        ([-1.0, -2.0], [-1.0, NAN], 0.5, "fstar_reference"),
+        ([-1.0, -2.0], [-1.0, -2.0], 1.0, "coverage"),
+        ([-1.0, -2.0], [-1.0, -2.0], True, "coverage"),
+        ([-1.0, -2.0], [-1.0, -2.0], 0.9, "fstar_pred: expected at least 9 episodes"),
+        ([-0.1, -0.1], [-5.0, -5.0], 0.3, "fstar_scale"),
+    ],
+)
+def test_calibrate_fstar_scale_bad_input(pred: list[float], ref: list[float], coverage: Any, name: str) -> None:
+    from zerotouch.control import calibrate_fstar_scale
+
+    with pytest.raises(ValueError, match=name):
+        calibrate_fstar_scale(pred, ref, coverage=coverage)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    pairs=st.lists(st.tuples(st.floats(-20.0, -0.1), st.floats(-20.0, -0.5)), min_size=10, max_size=60),
+    coverage=st.floats(0.05, 0.9),
+)
+def test_calibrated_scale_covers_the_rank(pairs: list[tuple[float, float]], coverage: float) -> None:
+    """The factor makes ``scale * F̂*`` ask for at least the label on ceil((n+1)c) episodes, and no smaller factor does."""
+    import numpy as np
+
+    from zerotouch.control import calibrate_fstar_scale
+
+    pred, ref = np.array([p for p, _ in pairs]), np.array([r for _, r in pairs])
+    rank = math.ceil((len(pairs) + 1) * coverage)
+    if rank > len(pairs):
+        return
+    ratio = ref / pred
+    if np.sort(ratio)[rank - 1] > 10.0:
+        return
+    s = calibrate_fstar_scale(pred, ref, coverage=coverage)
+    assert np.sum(s * pred <= ref * (1 - 1e-12)) >= rank
+    assert np.sum((s * (1 - 1e-9)) * pred <= ref) < rank
+
+
+def test_folder_fstar_scale(tmp_path: Any) -> None:
+    import json
+
+    from zerotouch.control import CONTROLLER_FILE, folder_fstar_scale
+
+    assert folder_fstar_scale(tmp_path) == 1.0  # no controller.json: SPEC's rule
+    (tmp_path / CONTROLLER_FILE).write_text(json.dumps({"fstar_scale": 1.8, "coverage": 0.95}))
+    assert folder_fstar_scale(tmp_path) == 1.8
+    (tmp_path / CONTROLLER_FILE).write_text(json.dumps({"coverage": 0.95}))
+    assert folder_fstar_scale(tmp_path) == 1.0
+    for bad, match in [({"fstar_scale": 0}, "fstar_scale: expected"), ({"fstar_scale": "2"}, "fstar_scale: expected"),
+                       ([1.8], "expected a JSON object"), ("{not json", "expected a JSON object")]:
+        (tmp_path / CONTROLLER_FILE).write_text(bad if isinstance(bad, str) else json.dumps(bad))
+        with pytest.raises(ValueError, match=match):
+            folder_fstar_scale(tmp_path)

@@ -142,3 +142,30 @@ def test_grasp_bench_learned_cli(model_dir: pathlib.Path, tmp_path: pathlib.Path
     assert rc == 2
     err = capsys.readouterr().err
     assert "model:" in err and "config.json" in err
+
+
+def test_the_folder_grip_safety_factor_reaches_the_controller(tmp_path: pathlib.Path) -> None:
+    """controller.json's fstar_scale: read by load_model_dir, applied by the learned method's controller."""
+    import shutil
+
+    from zerotouch.control import CONTROLLER_FILE
+    from zerotouch.data import bundled_model_dir
+
+    # the bundled weights (a trained F̂*, away from the clamp), without and with a factor
+    model_dir, scaled = tmp_path / "plain", tmp_path / "scaled"
+    for d in (model_dir, scaled):
+        shutil.copytree(bundled_model_dir() / "encoder", d / "encoder")
+        shutil.copyfile(bundled_model_dir() / "decoder.safetensors", d / "decoder.safetensors")
+    (scaled / CONTROLLER_FILE).write_text(json.dumps({"fstar_scale": 1.75}))
+    assert load_model_dir(model_dir, num_threads=1).fstar_scale == 1.0
+    est = load_model_dir(scaled, num_threads=1)
+    assert est.fstar_scale == 1.75
+    trial = make_trial("unseen_object", 2, seed=987654)
+    plain = run_trial(trial, make_method("learned", model=load_model_dir(model_dir, num_threads=1)), fstar_ref=-5.0)
+    method = make_method("learned", model=est)
+    result = run_trial(trial, method, fstar_ref=-5.0)
+    assert method._ctrl.fstar_scale == 1.75
+    # the same approach predictions, so the latched median is the same; the target is 1.75 times it
+    lo, hi = zerotouch.control.DEFAULT_FSTAR_BOUNDS
+    assert plain.target is not None and lo < plain.target < hi
+    assert result.target == pytest.approx(min(max(1.75 * plain.target, lo), hi), rel=1e-9)

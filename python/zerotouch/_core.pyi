@@ -356,6 +356,7 @@ class TerminationController:
         open_position: float = 0.0,
         fstar_window: int = 5,
         fstar_bounds: Sequence[float] = ...,
+        fstar_scale: float = 1.0,
         confirm_frames: int = 1,
         slip_margin: float | None = None,
         timeout_steps: int | None = None,
@@ -396,6 +397,8 @@ class TerminationController:
     def fstar_window(self) -> int: ...
     @property
     def fstar_bounds(self) -> tuple[float, float]: ...
+    @property
+    def fstar_scale(self) -> float: ...
     @property
     def confirm_frames(self) -> int: ...
     @property
@@ -468,6 +471,7 @@ class CrossingAnalysis:
 CONTROLLER_STATES: tuple[str, ...]
 STOP_REASONS: tuple[str, ...]
 DEFAULT_FSTAR_BOUNDS: tuple[float, float]
+MAX_FSTAR_SCALE: float
 CLOSING_MODES: tuple[str, ...]
 
 def replay_episodes(
@@ -483,6 +487,7 @@ def replay_episodes(
     open_position: float = 0.0,
     fstar_window: int = 5,
     fstar_bounds: Sequence[float] = ...,
+    fstar_scale: float = 1.0,
     confirm_frames: int = 1,
     slip_margin: float | None = None,
     timeout_steps: int | None = None,

@@ -36,6 +36,7 @@ from zerotouch import _core
 from zerotouch._core import (
     CONTROLLER_STATES,
     DEFAULT_FSTAR_BOUNDS,
+    MAX_FSTAR_SCALE,
     STOP_REASONS,
     CrossingAnalysis,
     ReplayResult,
@@ -51,6 +52,10 @@ __all__ = [
     "CONTROLLER_STATES",
     "STOP_REASONS",
     "DEFAULT_FSTAR_BOUNDS",
+    "MAX_FSTAR_SCALE",
+    "CONTROLLER_FILE",
+    "calibrate_fstar_scale",
+    "folder_fstar_scale",
     "STATES",
     "REASONS",
 ]
@@ -60,6 +65,84 @@ STATES = CONTROLLER_STATES
 #: Every value ``TerminationController.reason`` can take ("" = no transition yet);
 #: an alias of :data:`zerotouch._core.STOP_REASONS`.
 REASONS = STOP_REASONS
+
+
+#: The file of a model folder that holds its controller settings (``fstar_scale``).
+CONTROLLER_FILE = "controller.json"
+
+
+def calibrate_fstar_scale(fstar_pred: Any, fstar_reference: Any, *, coverage: float = 0.95) -> float:
+    """A grip safety factor for :class:`TerminationController` from held-out episodes.
+
+    Split-conformal: with ``r_e = F*_e / F̂*_e`` (label over prediction, both
+    compressions, so negative) on ``n`` held-out episodes, the factor is the
+    ``ceil((n + 1) * coverage)``-th smallest ``r_e``. On a new episode drawn like
+    them, ``fstar_scale * F̂*`` then asks for at least the label's compression with
+    probability ``coverage`` or more. An episode whose prediction asks for no
+    compression (``F̂* >= 0``) is never covered (``r_e = inf``).
+
+    Args:
+        fstar_pred: (E,) predicted F* per episode, N (e.g. the median over its
+            pre-contact frames, as the controller latches it).
+        fstar_reference: (E,) F* label per episode, N (negative).
+        coverage: the fraction of episodes to cover, in (0, 1).
+
+    Returns:
+        The factor (it may be below 1: a model that asks for too much is scaled down).
+
+    Raises:
+        ValueError: mismatched or empty inputs, a non-finite or non-negative label,
+            a coverage outside (0, 1), too few episodes for that coverage
+            (``ceil((n + 1) * coverage) > n``), or a factor above ``MAX_FSTAR_SCALE``.
+    """
+    pred = np.asarray(fstar_pred, dtype=np.float64).reshape(-1)
+    ref = np.asarray(fstar_reference, dtype=np.float64).reshape(-1)
+    if pred.shape != ref.shape or pred.size == 0:
+        raise ValueError(f"fstar_pred, fstar_reference: expected two (E,) arrays with E >= 1, found {pred.shape} and {ref.shape}")
+    if not (np.isfinite(ref).all() and (ref < 0).all()):
+        raise ValueError(f"fstar_reference: expected finite negative labels (compression), found {ref[~(np.isfinite(ref) & (ref < 0))][:3].tolist()}")
+    if not (isinstance(coverage, (int, float)) and not isinstance(coverage, bool) and 0.0 < coverage < 1.0):
+        raise ValueError(f"coverage: expected a fraction in (0, 1), found {coverage!r}")
+    n = pred.size
+    rank = int(np.ceil((n + 1) * coverage))
+    if rank > n:
+        need = max(n + 1, int(np.ceil(coverage / (1.0 - coverage) - 1e-9)))  # ceil((m+1)c) <= m
+        raise ValueError(f"fstar_pred: expected at least {need} episodes for coverage {coverage}, found {n}")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(np.isfinite(pred) & (pred < 0), ref / pred, np.inf)
+    scale = float(np.sort(ratio)[rank - 1])
+    if not scale <= MAX_FSTAR_SCALE:
+        raise ValueError(f"fstar_scale: expected a calibrated factor <= {MAX_FSTAR_SCALE}, found {scale} (the predictions ask for far less than the labels)")
+    return scale
+
+
+def folder_fstar_scale(folder: Any) -> float:
+    """The grip safety factor of a model folder: ``controller.json``'s ``fstar_scale``, or 1.0.
+
+    Args:
+        folder: a model folder (``encoder/``, ``decoder.safetensors``, optionally
+            ``controller.json``).
+
+    Raises:
+        ValueError: ``controller.json`` is not a JSON object or its ``fstar_scale``
+            is not a valid factor (the controller's own check names it).
+    """
+    import json
+    from pathlib import Path
+
+    path = Path(folder) / CONTROLLER_FILE
+    if not path.is_file():
+        return 1.0
+    try:
+        settings = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path}: expected a JSON object, found unreadable JSON ({e})") from e
+    if not isinstance(settings, dict):
+        raise ValueError(f"{path}: expected a JSON object, found {type(settings).__name__}")
+    scale = settings.get("fstar_scale", 1.0)
+    # the controller's check is the one rule: it raises InvalidInputError naming fstar_scale
+    TerminationController(step=1e-3, closed_position=1.0, fstar_scale=scale)
+    return float(scale)
 
 
 def _closing_start(closing_start: Any) -> Any:

@@ -232,6 +232,11 @@ def run_pipeline_demo(
     p = preds[main_variant]
     closing = {int(e): int(c) for e, c in zip(ds.episodes["episode_index"], ds.episodes["closing_start"])}
     ctl: dict[str, Any] = {"step": _closing_step(gen), "closed_position": 1.0, "open_position": 0.0}
+    if paths[main_variant] == mdir / "decoder.safetensors":
+        # the folder's own decoder: the controller applies the folder's grip safety factor
+        from zerotouch.control import folder_fstar_scale
+
+        ctl["fstar_scale"] = folder_fstar_scale(mdir)
     rep = replay(p["wrench"][test, 2], p["fstar"][test], ds.gripper[test], ds.episode_index[test], {e: closing[e] for e in np.unique(ds.episode_index[test])}, **ctl)
     cross = crossing_analysis(
         ds.fz[test], p["wrench"][test, 2], p["fstar"][test], ds.gripper[test], ds.episode_index[test],

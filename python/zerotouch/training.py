@@ -64,6 +64,7 @@ __all__ = [
     "fstar_targets",
     "predict_torch",
     "selection_score",
+    "calibrate_folder_fstar_scale",
     "IMAGENET_MEAN",
     "IMAGENET_STD",
 ]
@@ -383,6 +384,59 @@ def fstar_targets(ds: GraspDataset) -> tuple[NDArray[np.float32], NDArray[np.boo
     fstar = np.asarray(lab.per_frame(ds.episode_index), dtype=np.float32)
     mask = np.asarray(zl.precontact_mask(ds.fz, ds.episode_index), dtype=bool) & np.isfinite(fstar)
     return fstar, mask, lab
+
+
+def calibrate_folder_fstar_scale(
+    folder: str | Path, ds: GraspDataset, *, coverage: float = 0.95, split_name: str = "validation", write: bool = True
+) -> dict[str, Any]:
+    """Calibrate a model folder's grip safety factor on held-out episodes and write it.
+
+    Runs the folder's encoder and decoder in Rust on every frame of ``ds``, takes
+    each F*-eligible episode's median F̂* over its pre-contact frames (what the
+    controller latches, and SPEC's episode F̂*), and calibrates
+    :func:`zerotouch.control.calibrate_fstar_scale` against the episodes' F* labels.
+
+    Args:
+        folder: the model folder (``encoder/``, ``decoder.safetensors``).
+        ds: held-out episodes (e.g. the validation split; never the test split).
+        coverage: see :func:`zerotouch.control.calibrate_fstar_scale`.
+        split_name: what ``ds`` is, for the record.
+        write: write the record to ``folder / controller.json``.
+
+    Returns:
+        The record: ``fstar_scale``, ``coverage`` and ``calibration`` (episodes,
+        rank, the ratios' quantiles).
+    """
+    from zerotouch.control import CONTROLLER_FILE, calibrate_fstar_scale
+    from zerotouch.sim.estimator import load_model_dir
+
+    model = load_model_dir(folder).model
+    fstar, mask, _ = fstar_targets(ds)
+    fs = np.empty(len(ds), np.float64)
+    for s in range(0, len(ds), 512):
+        idx = np.arange(s, min(len(ds), s + 512))
+        fs[idx] = np.asarray(model.predict(ds.images(idx), ds.gripper[idx], ds.gravity[idx]).fstar)
+    pred, ref = [], []
+    for e in np.unique(ds.episode_index):
+        m = (ds.episode_index == e) & mask
+        if m.any():
+            pred.append(float(np.median(fs[m])))
+            ref.append(float(fstar[m][0]))
+    scale = calibrate_fstar_scale(pred, ref, coverage=coverage)
+    ratio = np.asarray(ref) / np.asarray(pred)
+    record = {
+        "fstar_scale": round(scale, 4),
+        "coverage": coverage,
+        "calibration": {
+            "method": "split-conformal: the ceil((n+1)*coverage)-th smallest F* label / episode F̂* "
+                      "(median over the pre-contact frames) of n held-out episodes",
+            "split": split_name, "episodes": len(pred), "rank": int(np.ceil((len(pred) + 1) * coverage)),
+            "ratio_quantiles": {str(q): round(float(np.quantile(ratio, q)), 4) for q in (0.5, 0.8, 0.9, 0.95, 1.0)},
+        },
+    }
+    if write:
+        (Path(folder) / CONTROLLER_FILE).write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
+    return record
 
 
 def prepare(

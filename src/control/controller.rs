@@ -47,6 +47,9 @@ pub const DEFAULT_FSTAR_BOUNDS: (f64, f64) = (-40.0, -0.05);
 /// keeps a typo from exhausting memory. 10 000 frames is minutes of approach at
 /// camera rates.
 pub const MAX_FSTAR_WINDOW: usize = 10_000;
+/// Largest `fstar_scale`: a grip safety factor of more than 10 is a typo, not a
+/// margin (the target would pass any object's crush force).
+pub const MAX_FSTAR_SCALE: f64 = 10.0;
 /// Largest `confirm_frames` (a count; no allocation).
 pub const MAX_CONFIRM_FRAMES: u32 = 1_000_000;
 /// Largest `timeout_steps` (a count; 10^9 ticks is 11 days at 1 kHz).
@@ -208,6 +211,9 @@ pub struct ControllerConfig {
     pub fstar_window: usize,
     /// `(lo, hi)` clamp for the latched target, N (lo <= hi).
     pub fstar_bounds: (f64, f64),
+    /// Grip safety factor: the latched target is `fstar_scale` times the window's
+    /// median, then clamped to `fstar_bounds` (in `(0, MAX_FSTAR_SCALE]`; 1: SPEC).
+    pub fstar_scale: f64,
     /// Consecutive frames with F̂z <= F̂* needed to stop (1..=[`MAX_CONFIRM_FRAMES`]).
     pub confirm_frames: u32,
     /// In holding, F̂z > F̂* + margin resumes closing (>= 0); None disables.
@@ -227,6 +233,7 @@ impl Default for ControllerConfig {
             open_position: 0.0,
             fstar_window: 5,
             fstar_bounds: DEFAULT_FSTAR_BOUNDS,
+            fstar_scale: 1.0,
             confirm_frames: 1,
             slip_margin: None,
             timeout_steps: None,
@@ -264,6 +271,7 @@ impl ControllerConfig {
         }
         check_fstar_window(self.fstar_window)?;
         check_fstar_bounds(self.fstar_bounds)?;
+        check_fstar_scale(self.fstar_scale)?;
         check_count(
             "confirm_frames",
             self.confirm_frames as u64,
@@ -348,10 +356,24 @@ pub fn check_fstar_bounds((lo, hi): (f64, f64)) -> Result<()> {
     }
 }
 
+/// Check a grip safety factor: finite, in `(0, MAX_FSTAR_SCALE]`.
+pub fn check_fstar_scale(fstar_scale: f64) -> Result<()> {
+    if fstar_scale.is_finite() && fstar_scale > 0.0 && fstar_scale <= MAX_FSTAR_SCALE {
+        Ok(())
+    } else {
+        Err(Error::invalid(
+            "fstar_scale",
+            format!("a finite value in (0, {MAX_FSTAR_SCALE}]"),
+            fstar_scale,
+        ))
+    }
+}
+
 /// Median of the finite values in `values` (numpy convention: the mean of the
-/// two middle values for an even count), clamped to `bounds`; None when there
-/// is no finite value. Reorders `values` in place (non-finite entries go last).
-pub fn latch_target(values: &mut [f64], bounds: (f64, f64)) -> Option<f64> {
+/// two middle values for an even count), times `scale`, clamped to `bounds`;
+/// None when there is no finite value. Reorders `values` in place (non-finite
+/// entries go last).
+pub fn latch_target(values: &mut [f64], scale: f64, bounds: (f64, f64)) -> Option<f64> {
     let mut n = 0;
     for i in 0..values.len() {
         if values[i].is_finite() {
@@ -363,7 +385,7 @@ pub fn latch_target(values: &mut [f64], bounds: (f64, f64)) -> Option<f64> {
     if finite.is_empty() {
         return None;
     }
-    let m = crate::episodes::median(finite);
+    let m = scale * crate::episodes::median(finite);
     Some(m.max(bounds.0).min(bounds.1))
 }
 
@@ -500,7 +522,11 @@ impl TerminationController {
         }
         let n = self.window_len;
         self.scratch[..n].copy_from_slice(&self.window[..n]);
-        match latch_target(&mut self.scratch[..n], self.config.fstar_bounds) {
+        match latch_target(
+            &mut self.scratch[..n],
+            self.config.fstar_scale,
+            self.config.fstar_bounds,
+        ) {
             Some(t) => {
                 self.target = Some(t);
                 self.confirm = 0;
@@ -723,6 +749,34 @@ mod tests {
         c.step(0.0, -50.0, 0.0);
         c.start_closing();
         assert_eq!(c.target(), Some(-10.0));
+    }
+
+    #[test]
+    fn fstar_scale_multiplies_the_median_before_the_clamp() {
+        let mut c = TerminationController::new(ControllerConfig {
+            fstar_window: 3,
+            fstar_bounds: (-10.0, -1.0),
+            fstar_scale: 1.5,
+            ..ControllerConfig::default()
+        })
+        .unwrap();
+        for v in [-3.0, -5.0, -4.0] {
+            c.step(0.0, v, 0.0);
+        }
+        c.start_closing();
+        assert_eq!(c.target(), Some(-6.0));
+        c.reset();
+        c.step(0.0, -8.0, 0.0);
+        c.start_closing();
+        assert_eq!(c.target(), Some(-10.0));
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY, MAX_FSTAR_SCALE * 1.01] {
+            let cfg = ControllerConfig {
+                fstar_scale: bad,
+                ..ControllerConfig::default()
+            };
+            let err = cfg.validate().unwrap_err().to_string();
+            assert!(err.starts_with("fstar_scale: expected"), "{err}");
+        }
     }
 
     #[test]
@@ -1029,7 +1083,7 @@ mod tests {
             let (closed, open) = if closed_up { (1.0, 0.0) } else { (0.0, 1.0) };
             let mut c = TerminationController::new(ControllerConfig {
                 step, closed_position: closed, open_position: open,
-                fstar_window: 3, fstar_bounds: (-2.0, -0.1), confirm_frames: confirm,
+                fstar_window: 3, fstar_bounds: (-2.0, -0.1), fstar_scale: 1.0, confirm_frames: confirm,
                 slip_margin: slip, timeout_steps: timeout,
                 closing: if by_command { Closing::Command } else { Closing::Measured },
             }).unwrap();

@@ -141,7 +141,7 @@ pub fn crossing_analysis(
                 .filter(|v| v.is_finite())
                 .take(fstar_window)
                 .collect();
-            out.fstar_hat = latch_target(&mut window, fstar_bounds).unwrap_or(f64::NAN);
+            out.fstar_hat = latch_target(&mut window, 1.0, fstar_bounds).unwrap_or(f64::NAN);
             let first = |values: &[f64], threshold: f64| {
                 frames[k..]
                     .iter()

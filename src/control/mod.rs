@@ -13,7 +13,7 @@ pub mod replay;
 pub use controller::{
     check_count, check_fstar_bounds, check_fstar_window, latch_target, Closing, ControllerConfig,
     Event, Reason, State, TerminationController, DEFAULT_FSTAR_BOUNDS, EVENT_LOG_CAPACITY,
-    MAX_CONFIRM_FRAMES, MAX_FSTAR_WINDOW, MAX_TIMEOUT_STEPS,
+    MAX_CONFIRM_FRAMES, MAX_FSTAR_SCALE, MAX_FSTAR_WINDOW, MAX_TIMEOUT_STEPS,
 };
 pub use crossing::{crossing_analysis, CrossingEpisode, Timing};
 pub use replay::{closing_start_from_mask, replay, ReplayEpisode};

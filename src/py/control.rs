@@ -18,18 +18,20 @@ use super::convert::{
 use crate::control::{
     check_fstar_bounds, check_fstar_window, closing_start_from_mask, crossing_analysis, replay,
     Closing, ControllerConfig, CrossingEpisode, ReplayEpisode, State, TerminationController,
-    Timing, DEFAULT_FSTAR_BOUNDS, MAX_CONFIRM_FRAMES, MAX_FSTAR_WINDOW, MAX_TIMEOUT_STEPS,
+    Timing, DEFAULT_FSTAR_BOUNDS, MAX_CONFIRM_FRAMES, MAX_FSTAR_SCALE, MAX_FSTAR_WINDOW,
+    MAX_TIMEOUT_STEPS,
 };
 use crate::episodes::Episodes;
 use crate::error::{Error, Result};
 
 /// The keyword names of [`controller_config`], in signature order.
-const CONTROLLER_PARAMS: [&str; 9] = [
+const CONTROLLER_PARAMS: [&str; 10] = [
     "step",
     "closed_position",
     "open_position",
     "fstar_window",
     "fstar_bounds",
+    "fstar_scale",
     "confirm_frames",
     "slip_margin",
     "timeout_steps",
@@ -44,6 +46,7 @@ fn set_param(c: &mut ControllerConfig, key: &str, v: &Bound<'_, PyAny>) -> PyRes
         "open_position" => c.open_position = real(v, key)?,
         "fstar_window" => c.fstar_window = positive_int(v, key, MAX_FSTAR_WINDOW)?,
         "fstar_bounds" => c.fstar_bounds = float_pair(v, key)?,
+        "fstar_scale" => c.fstar_scale = real(v, key)?,
         "confirm_frames" => {
             c.confirm_frames = positive_int(v, key, MAX_CONFIRM_FRAMES as usize)? as u32
         }
@@ -105,6 +108,7 @@ fn config_items<'py>(
         c.open_position.into_pyobject(py)?.into_any(),
         c.fstar_window.into_pyobject(py)?.into_any(),
         c.fstar_bounds.into_pyobject(py)?.into_any(),
+        c.fstar_scale.into_pyobject(py)?.into_any(),
         c.confirm_frames.into_pyobject(py)?.into_any(),
         c.slip_margin.into_pyobject(py)?.into_any(),
         c.timeout_steps.into_pyobject(py)?.into_any(),
@@ -138,6 +142,10 @@ fn reading(obj: &Bound<'_, PyAny>) -> f64 {
 ///         (1 to 10000).
 ///     fstar_bounds: (lo, hi) clamp of the latched target in N (lo <= hi); any
 ///         sequence of two numbers.
+///     fstar_scale: grip safety factor (0 < fstar_scale <= 10; default 1.0,
+///         SPEC's rule): the latched target is fstar_scale times the median,
+///         then clamped to fstar_bounds. A model folder's calibrated value is
+///         zerotouch.control.folder_fstar_scale(folder).
 ///     confirm_frames: consecutive frames with F̂z <= F̂* needed to stop
 ///         (1 to 1000000).
 ///     slip_margin: in holding, F̂z > F̂* + slip_margin resumes closing
@@ -192,7 +200,7 @@ impl PyTerminationController {
             .step(reading(fz_hat), reading(fstar_hat), reading(gripper))
     }
 
-    /// Latch the target (median of the window, clamped to fstar_bounds) and
+    /// Latch the target (median of the window times fstar_scale, clamped to fstar_bounds) and
     /// enter "closing"; with no finite prediction, enter "fault" ("no_target").
     /// No effect outside "approach".
     fn start_closing(&mut self) {
@@ -298,6 +306,11 @@ impl PyTerminationController {
     #[getter]
     fn fstar_bounds(&self) -> (f64, f64) {
         self.inner.config().fstar_bounds
+    }
+    /// Grip safety factor applied to the latched median.
+    #[getter]
+    fn fstar_scale(&self) -> f64 {
+        self.inner.config().fstar_scale
     }
     /// Consecutive frames needed to stop.
     #[getter]
@@ -793,6 +806,7 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
         PyTuple::new(m.py(), crate::control::Reason::ALL.map(|r| r.as_str()))?,
     )?;
     m.add("DEFAULT_FSTAR_BOUNDS", DEFAULT_FSTAR_BOUNDS)?;
+    m.add("MAX_FSTAR_SCALE", MAX_FSTAR_SCALE)?;
     m.add(
         "CLOSING_MODES",
         PyTuple::new(m.py(), Closing::ALL.map(Closing::as_str))?,

@@ -273,6 +273,7 @@ def make_robosuite_method(name: str, *, fixed_force: float, estimator: Estimator
     # A model is not run once the controller holds: without a slip margin its
     # estimates are unused there.
     return ZeroTouchClosure(est, name=name, step=step, timeout_steps=250, closing="command",
+                            fstar_scale=float(getattr(est, "fstar_scale", 1.0)),
                             estimate_while_holding=name != "learned")
 
 

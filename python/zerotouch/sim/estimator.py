@@ -281,11 +281,14 @@ class ModelEstimator:
     Args:
         model: a loaded :class:`zerotouch.ZeroTouch`.
         image_size: the rendered image side the encoder was trained on.
+        fstar_scale: the grip safety factor a controller driven by it applies to
+            the latched F̂* (a model folder's ``controller.json``; 1: none).
     """
 
-    def __init__(self, model: Any, image_size: int) -> None:
+    def __init__(self, model: Any, image_size: int, *, fstar_scale: float = 1.0) -> None:
         self.model = model
         self.image_size = int(image_size)
+        self.fstar_scale = float(fstar_scale)
         self.calls = 0
 
     def reset(self) -> None:
@@ -328,13 +331,16 @@ def load_model_dir(path: str | os.PathLike[str] | None = None, *, num_threads: i
         num_threads: Rust threads of the encoder and decoder (default: theirs).
 
     Returns:
-        The estimator; its image size is the encoder's ``config.json`` ``image_size``.
+        The estimator; its image size is the encoder's ``config.json`` ``image_size``,
+        its ``fstar_scale`` the folder's (:func:`zerotouch.control.folder_fstar_scale`).
 
     Raises:
         FileNotFoundError: a file is missing (the message names it).
-        ValueError: ``config.json`` has no valid ``image_size``.
+        ValueError: ``config.json`` has no valid ``image_size``, or
+            ``controller.json`` no valid ``fstar_scale``.
     """
     import zerotouch
+    from zerotouch.control import folder_fstar_scale
 
     root = default_model_dir() if path is None else Path(path)
     config_path = root / "encoder" / "config.json"
@@ -351,4 +357,4 @@ def load_model_dir(path: str | os.PathLike[str] | None = None, *, num_threads: i
         shortest_edge=size,
         crop_size=size,
     )
-    return ModelEstimator(model, size)
+    return ModelEstimator(model, size, fstar_scale=folder_fstar_scale(root))

@@ -169,6 +169,9 @@ class ZeroTouchClosure:
         name: method name in tables.
         step: closing increment per control tick, closure units.
         fstar_window: predictions the controller's median uses.
+        fstar_scale: the controller's grip safety factor on the latched median
+            (1: SPEC's rule; the ``learned`` method takes its model folder's,
+            :func:`zerotouch.control.folder_fstar_scale`).
         confirm_frames: consecutive ``F̂z <= F̂*`` frames needed to stop.
         timeout_steps: closing ticks before the controller gives up.
         closing: the controller's ``closing`` mode: ``"measured"`` steps from
@@ -184,6 +187,7 @@ class ZeroTouchClosure:
     name: str = "zerotouch"
     step: float = 0.004
     fstar_window: int = 5
+    fstar_scale: float = 1.0
     confirm_frames: int = 1
     timeout_steps: int | None = 250
     closing: str = "measured"
@@ -199,6 +203,7 @@ class ZeroTouchClosure:
             closed_position=1.0,
             open_position=0.0,
             fstar_window=self.fstar_window,
+            fstar_scale=self.fstar_scale,
             confirm_frames=self.confirm_frames,
             timeout_steps=self.timeout_steps,
             closing=self.closing,
@@ -422,6 +427,7 @@ def make_method(
             _RESTRICTED[id(learned)],
             name=name,
             step=step,
+            fstar_scale=learned.fstar_scale,
             estimate_while_holding=False,
         )
     raise ValueError(f"method: expected one of {list(METHOD_NAMES)}, found {name!r}")
