@@ -154,14 +154,14 @@ def main() -> int:
     parser.add_argument("--gripper-jitter", type=float, default=0.08,
                         help="uniform offset (closure units) added to the training frames' gripper input "
                              "(zerotouch.training.TrainConfig.gripper_jitter; 0 for none)")
-    parser.add_argument("--contact-jitter", type=float, default=0.0,
+    parser.add_argument("--contact-jitter", type=float, default=0.25,
                         help="offset on the contact frames' gripper input instead of --gripper-jitter "
-                             "(zerotouch.training.TrainConfig.contact_jitter; 0: they get --gripper-jitter)")
+                             "(zerotouch.training.TrainConfig.contact_jitter; 0: they get --gripper-jitter too)")
     parser.add_argument("--fstar-safety", type=float, default=0.95,
                         help="asymmetry of the F* loss (zerotouch.training.TrainConfig.fstar_safety; 0.5 for none)")
     parser.add_argument("--pooled-weight", type=float, default=0.0,
                         help="full only: weight of the pooled-readout loss (zerotouch.training.TrainConfig.pooled_weight)")
-    parser.add_argument("--fstar-coverage", type=float, default=0.95,
+    parser.add_argument("--fstar-coverage", type=float, default=0.93,
                         help="calibrate the folder's grip safety factor (controller.json fstar_scale) on the validation "
                              "episodes to this coverage (zerotouch.training.calibrate_folder_fstar_scale; 0: none)")
     parser.add_argument("--eval-every", type=int, default=6, help="validation passes per epoch (selection candidates)")

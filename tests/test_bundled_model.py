@@ -56,6 +56,11 @@ def test_bundled_folder_layout_and_size() -> None:
         assert key in rec
     assert set(rec["ablation"]) == set(BUNDLED_VARIANTS)
     assert len(rec["stage1"]["history"]) >= 1
+    # the controller's grip safety factor, calibrated on the validation episodes
+    from zerotouch.control import folder_fstar_scale
+
+    assert folder_fstar_scale(d) == rec["controller"]["fstar_scale"] and 1.0 < folder_fstar_scale(d) <= 10.0
+    assert rec["controller"]["calibration"]["split"] == "validation"
     with pytest.raises(ValueError, match="variant"):
         zerotouch.default_checkpoint_path("nope")
 
