@@ -53,6 +53,13 @@ def test_empty_selection_is_an_error(capsys, no_simulation, flag, value, sim) ->
     assert "|" not in captured.out  # no (empty) table
 
 
+def test_fstar_scale_is_mujoco_only_and_checked_before_any_trial(capsys, no_simulation) -> None:
+    assert main(["grasp-bench", "--sim", "robosuite", "--fstar-scale", "1.5", "--trials", "1", "--no-progress"]) == 2
+    assert "--fstar-scale: only with --sim mujoco" in capsys.readouterr().err
+    with pytest.raises(zerotouch.InvalidInputError, match="fstar_scale: expected"):
+        benchmark.run_grasp_benchmark(methods=["learned"], trials=1, fstar_scale=0.0, progress=False)
+
+
 def test_library_rejects_empty_selections(no_simulation) -> None:
     with pytest.raises(ValueError, match="conditions: expected at least one"):
         benchmark.run_grasp_benchmark(conditions=[], trials=1, progress=False)

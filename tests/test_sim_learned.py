@@ -169,3 +169,35 @@ def test_the_folder_grip_safety_factor_reaches_the_controller(tmp_path: pathlib.
     lo, hi = zerotouch.control.DEFAULT_FSTAR_BOUNDS
     assert plain.target is not None and lo < plain.target < hi
     assert result.target == pytest.approx(min(max(1.75 * plain.target, lo), hi), rel=1e-9)
+    # an explicit factor overrides the folder's
+    over = make_method("learned", model=est, fstar_scale=0.5)
+    assert run_trial(trial, over, fstar_ref=-5.0).target == pytest.approx(min(max(0.5 * plain.target, lo), hi), rel=1e-9)
+    assert over._ctrl.fstar_scale == 0.5
+
+
+def test_grasp_bench_fstar_scale_option(tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--fstar-scale: the learned targets are that factor times the unscaled ones; a bad value stops before any trial."""
+    import shutil
+
+    from zerotouch.cli import main
+    from zerotouch.data import bundled_model_dir
+
+    folder = tmp_path / "model"
+    shutil.copytree(bundled_model_dir() / "encoder", folder / "encoder")
+    shutil.copyfile(bundled_model_dir() / "decoder.safetensors", folder / "decoder.safetensors")
+    targets = {}
+    for scale in ("1", "1.5"):
+        out = tmp_path / f"run{scale}"
+        rc = main(["grasp-bench", "--methods", "learned", "--conditions", "unseen_object", "--trials", "1",
+                   "--seed", "31337", "--model", str(folder), "--fstar-scale", scale, "--workers", "1",
+                   "--no-progress", "--out", str(out)])
+        assert rc == 0
+        targets[scale] = json.loads((out / "trials.json").read_text())["trials"][0]["target"]
+    assert targets["1"] < -0.05 and targets["1.5"] == pytest.approx(1.5 * targets["1"], rel=1e-9)
+    capsys.readouterr()
+    for bad in ("0", "-1", "nan", "11"):
+        rc = main(["grasp-bench", "--methods", "learned", "--trials", "1", "--model", str(folder),
+                   "--fstar-scale", bad, "--no-progress", "--out", str(tmp_path / "bad")])
+        assert rc == 2
+        assert "fstar_scale: expected a finite value in (0, 10]" in capsys.readouterr().err
+    assert not (tmp_path / "bad" / "trials.jsonl").exists()

@@ -257,6 +257,7 @@ class _Job:
     record: bool
     seed: int
     model: str | None = None
+    fstar_scale: float | None = None
 
 
 @dataclass
@@ -277,6 +278,7 @@ def _run_job(job: _Job) -> _JobResult:
             seed=job.seed,
             step=job.search.step,
             model=job.model,
+            fstar_scale=job.fstar_scale,
         )
         out.trials.append(
             run_trial(job.trial, method, spec=job.spec, fstar_ref=out.reference, record=job.record)
@@ -333,6 +335,7 @@ def run_grasp_benchmark(
     spec: ProtocolSpec | None = None,
     search: ReferenceSpec | None = None,
     model: str | os.PathLike[str] | None = None,
+    fstar_scale: float | None = None,
 ) -> BenchmarkResult:
     """Run the closed-loop grasp benchmark.
 
@@ -359,6 +362,9 @@ def run_grasp_benchmark(
         model: the model folder of the ``learned`` method (default: the bundled
             one, ``zerotouch.data.bundled_model_dir()``); each process loads it
             once.
+        fstar_scale: the ``learned`` method's grip safety factor
+            (``TerminationController(fstar_scale=)``); None: the model folder's
+            ``controller.json`` (1 without one).
 
     Returns:
         The :class:`BenchmarkResult`.
@@ -399,6 +405,12 @@ def run_grasp_benchmark(
 
         model_dir = str(default_model_dir() if model is None else Path(model))
         _learned_model(model_dir)  # fails now, not in a worker, on a bad folder
+    if fstar_scale is not None:
+        import zerotouch
+
+        # the controller's own check (InvalidInputError naming fstar_scale), before any trial
+        zerotouch.TerminationController(step=1e-3, closed_position=1.0, fstar_scale=fstar_scale)
+        fstar_scale = float(fstar_scale)
     log = TrialLog(out) if out is not None else None  # checks the folder before any simulation
     if fixed_force is None:
         fixed_force = calibrate_fixed_force(spec=spec, search=search)[0] if "fixed_force" in methods else -4.0
@@ -410,7 +422,7 @@ def run_grasp_benchmark(
         workers = 1
 
     jobs = [
-        _Job(make_trial(c, i, seed=seed), tuple(methods), float(fixed_force), estimator, spec, search, record, seed, model_dir)
+        _Job(make_trial(c, i, seed=seed), tuple(methods), float(fixed_force), estimator, spec, search, record, seed, model_dir, fstar_scale)
         for c in conditions
         for i in range(trials)
     ]

@@ -68,6 +68,13 @@ def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
         help="model folder of the learned method (encoder/ + decoder.safetensors; "
         "default: the bundled model; --sim robosuite: required, no default)",
     )
+    p.add_argument(
+        "--fstar-scale",
+        type=float,
+        default=None,
+        help="grip safety factor of the learned method's controller (TerminationController fstar_scale); "
+        "default: the model folder's controller.json, 1 without one (--sim mujoco only)",
+    )
     p.add_argument("--workers", type=int, default=None, help="processes (default 2; --sim robosuite: 1)")
     p.add_argument("--out", default=None, help="directory for table.md, trials.json (+ traces)")
     p.add_argument("--record", action="store_true", help="keep per-tick traces (traces.npz)")
@@ -107,6 +114,9 @@ def _run(args: argparse.Namespace) -> int:
         except InvalidInputError as e:
             return _fail(f"--out: {e}")
     if args.sim == "robosuite":
+        if args.fstar_scale is not None:
+            return _fail("--fstar-scale: only with --sim mujoco (the robosuite learned method uses the model "
+                         "folder's controller.json)")
         return _run_robosuite(args, conditions, methods)
     from zerotouch.sim.benchmark import run_grasp_benchmark
 
@@ -122,6 +132,7 @@ def _run(args: argparse.Namespace) -> int:
             progress=not args.no_progress,
             out=args.out,
             model=args.model,
+            fstar_scale=args.fstar_scale,
         )
     except (ValueError, FileNotFoundError) as e:
         return _fail(str(e))

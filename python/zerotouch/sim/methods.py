@@ -383,6 +383,7 @@ def make_method(
     seed: int = 0,
     step: float = 0.004,
     model: Any = None,
+    fstar_scale: float | None = None,
 ) -> ClosureMethod:
     """Build the closure method called ``name`` (one of :data:`METHOD_NAMES`).
 
@@ -395,6 +396,8 @@ def make_method(
         model: for ``learned``: a :class:`zerotouch.sim.estimator.ModelEstimator`,
             or a model folder path (loaded once per process), or None for the
             bundled model folder.
+        fstar_scale: for ``learned``: the controller's grip safety factor; None:
+            the model's own (its folder's ``controller.json``, else 1).
 
     Returns:
         A fresh :class:`ClosureMethod`.
@@ -427,7 +430,7 @@ def make_method(
             _RESTRICTED[id(learned)],
             name=name,
             step=step,
-            fstar_scale=learned.fstar_scale,
+            fstar_scale=learned.fstar_scale if fstar_scale is None else float(fstar_scale),
             estimate_while_holding=False,
         )
     raise ValueError(f"method: expected one of {list(METHOD_NAMES)}, found {name!r}")
