@@ -26,7 +26,9 @@ frames before it are the approach frames whose F̂* predictions are collected).
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -71,6 +73,12 @@ REASONS = STOP_REASONS
 CONTROLLER_FILE = "controller.json"
 
 
+def _fstar_ratios(pred: npt.NDArray[np.float64], ref: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """``F*_e / F̂*_e`` per episode; ``inf`` where the prediction asks for no compression."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(np.isfinite(pred) & (pred < 0), ref / pred, np.inf)
+
+
 def calibrate_fstar_scale(fstar_pred: Any, fstar_reference: Any, *, coverage: float = 0.95) -> float:
     """A grip safety factor for :class:`TerminationController` from held-out episodes.
 
@@ -108,9 +116,7 @@ def calibrate_fstar_scale(fstar_pred: Any, fstar_reference: Any, *, coverage: fl
     if rank > n:
         need = max(n + 1, int(np.ceil(coverage / (1.0 - coverage) - 1e-9)))  # ceil((m+1)c) <= m
         raise ValueError(f"fstar_pred: expected at least {need} episodes for coverage {coverage}, found {n}")
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(np.isfinite(pred) & (pred < 0), ref / pred, np.inf)
-    scale = float(np.sort(ratio)[rank - 1])
+    scale = float(np.sort(_fstar_ratios(pred, ref))[rank - 1])
     if not scale <= MAX_FSTAR_SCALE:
         raise ValueError(f"fstar_scale: expected a calibrated factor <= {MAX_FSTAR_SCALE}, found {scale} (the predictions ask for far less than the labels)")
     return scale
@@ -127,9 +133,6 @@ def folder_fstar_scale(folder: Any) -> float:
         ValueError: ``controller.json`` is not a JSON object or its ``fstar_scale``
             is not a valid factor (the controller's own check names it).
     """
-    import json
-    from pathlib import Path
-
     path = Path(folder) / CONTROLLER_FILE
     if not path.is_file():
         return 1.0

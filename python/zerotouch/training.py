@@ -407,7 +407,7 @@ def calibrate_folder_fstar_scale(
         The record: ``fstar_scale``, ``coverage`` and ``calibration`` (episodes,
         rank, the ratios' quantiles).
     """
-    from zerotouch.control import CONTROLLER_FILE, calibrate_fstar_scale
+    from zerotouch.control import CONTROLLER_FILE, _fstar_ratios, calibrate_fstar_scale
     from zerotouch.sim.estimator import load_model_dir
 
     model = load_model_dir(folder).model
@@ -423,7 +423,7 @@ def calibrate_folder_fstar_scale(
             pred.append(float(np.median(fs[m])))
             ref.append(float(fstar[m][0]))
     scale = calibrate_fstar_scale(pred, ref, coverage=coverage)
-    ratio = np.asarray(ref) / np.asarray(pred)
+    ratio = _fstar_ratios(np.asarray(pred), np.asarray(ref))
     record = {
         "fstar_scale": round(scale, 4),
         "coverage": coverage,
