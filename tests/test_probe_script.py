@@ -8,9 +8,10 @@ import pathlib
 import numpy as np
 import pytest
 
-pytest.importorskip("mujoco")
-pytest.importorskip("torch")
-pytest.importorskip("transformers")
+# the test extra installs them: a missing one is a failure, not a skip
+import mujoco  # noqa: E402, F401
+import torch  # noqa: E402, F401
+import transformers  # noqa: E402, F401
 
 import zerotouch  # noqa: E402
 from zerotouch.datasets import load_lerobot  # noqa: E402
