@@ -161,6 +161,12 @@ def main() -> int:
                         help="asymmetry of the F* loss (zerotouch.training.TrainConfig.fstar_safety; 0.5 for none)")
     parser.add_argument("--pooled-weight", type=float, default=0.0,
                         help="full only: weight of the pooled-readout loss (zerotouch.training.TrainConfig.pooled_weight)")
+    parser.add_argument("--contact-resample", type=float, default=0.0,
+                        help="fraction of the contact frames whose gripper input is another contact frame's closure "
+                             "(TrainConfig.contact_resample)")
+    parser.add_argument("--image-force-weight", type=float, default=0.0,
+                        help="stage 1: weight of the auxiliary image-only Fz readout on the encoder's tokens "
+                             "(TrainConfig.image_force_weight; 0: none)")
     parser.add_argument("--fstar-coverage", type=float, default=0.93,
                         help="calibrate the folder's grip safety factor (controller.json fstar_scale) on the validation "
                              "episodes to this coverage (zerotouch.training.calibrate_folder_fstar_scale; 0: none)")
@@ -212,8 +218,8 @@ def main() -> int:
                                 num_attention_heads=args.heads)
         cfg = TrainConfig(variant="full", dim=args.dim, depth=args.depth, epochs=args.epochs, seed=args.seed, batch_size=args.batch_size,
                           eval_every=args.eval_every, threads=args.threads, time_budget=60.0 * args.stage1_minutes,
-                          gripper_jitter=args.gripper_jitter, contact_jitter=args.contact_jitter, fstar_safety=args.fstar_safety,
-                          pooled_weight=args.pooled_weight)
+                          gripper_jitter=args.gripper_jitter, contact_jitter=args.contact_jitter, contact_resample=args.contact_resample,
+                          fstar_safety=args.fstar_safety, pooled_weight=args.pooled_weight, image_force_weight=args.image_force_weight)
         record: dict[str, Any] = {
             "format": "zerotouch-model-folder", "version": 1,
             "command": " ".join(sys.argv),
@@ -272,8 +278,8 @@ def main() -> int:
             vcfg = TrainConfig(variant=v, dim=args.dim, depth=args.depth, epochs=args.stage2_epochs, seed=args.seed,
                                batch_size=args.batch_size, eval_every=args.eval_every, threads=args.threads,
                                time_budget=60.0 * args.stage2_minutes * share[v] / sum(share.values()),
-                               gripper_jitter=args.gripper_jitter, contact_jitter=args.contact_jitter, fstar_safety=args.fstar_safety,
-                               pooled_weight=args.pooled_weight)
+                               gripper_jitter=args.gripper_jitter, contact_jitter=args.contact_jitter, contact_resample=args.contact_resample,
+                               fstar_safety=args.fstar_safety, pooled_weight=args.pooled_weight)
             r = train(tr_t, va_t, vcfg, log=functools.partial(print, "stage2", v, flush=True))
             r.export(out / "ablation" / f"{v}.safetensors")
             tr_pred = predict_torch(r.model, tr_t)

@@ -7,6 +7,7 @@ its preprocessing), the PyTorch twin for the decoder, numpy loops for the goals.
 from __future__ import annotations
 
 import json
+import math
 from types import SimpleNamespace
 
 import numpy as np
@@ -138,6 +139,43 @@ def test_joint_training_exports_a_folder_rust_reproduces(tmp_path) -> None:
     np.testing.assert_allclose(p.fstar, ref["fstar"][:8], rtol=1e-4, atol=1e-4)
 
 
+def test_image_force_head_loss_and_joint_training(tmp_path) -> None:
+    """TrainConfig.image_force_weight: the head reads standardised Fz from the mean token
+    (numpy reference of the target and the smooth L1 loss), its term reaches the joint
+    step's log, and the exported folder keeps its form."""
+    from zerotouch.training import EncoderConfig, TrainConfig, _ImageForceHead, train_joint
+
+    for bad in (-0.1, 101.0, float("nan"), True, "1"):
+        with pytest.raises(ValueError, match="image_force_weight"):
+            TrainConfig(image_force_weight=bad)  # type: ignore[arg-type]
+    tr, va = _synthetic_data(64, 0), _synthetic_data(32, 1)
+    torch.manual_seed(0)
+    head = _ImageForceHead(32, tr)
+    tokens = torch.randn(8, 16, 32)
+    idx = np.array([0, 3, 5, 7, 11, 13, 17, 63])
+    lin1, lin2 = head.net[0], head.net[2]
+    m = tokens.mean(1).numpy().astype(np.float64)
+    h = m @ lin1.weight.detach().numpy().T.astype(np.float64) + lin1.bias.detach().numpy()
+    h = 0.5 * h * (1 + np.vectorize(math.erf)(h / math.sqrt(2)))
+    pred = (h @ lin2.weight.detach().numpy().T.astype(np.float64) + lin2.bias.detach().numpy())[:, 0]
+    fz = tr.wrench[:, 2].astype(np.float64)
+    target = ((fz - fz.mean()) / fz.std())[idx]
+    d = np.abs(pred - target)
+    ref = np.where(d < 1, 0.5 * d**2, d - 0.5).mean()
+    assert float(head.loss(tokens, idx)) == pytest.approx(ref, rel=1e-5)
+
+    enc_cfg = EncoderConfig(hidden_size=32, num_hidden_layers=1, num_attention_heads=2)
+    base = dict(dim=16, depth=1, heads=2, state_hidden=16, latent_dim=16, epochs=1, batch_size=16)
+    res = train_joint(tr, va, TrainConfig(**base, image_force_weight=0.5), enc_cfg, progress=False)  # type: ignore[arg-type]
+    plain = train_joint(tr, va, TrainConfig(**base), enc_cfg, progress=False)  # type: ignore[arg-type]
+    assert res.history[-1]["train_image_force"] > 0 and "train_image_force" not in plain.history[-1]
+    a, b = res.encoder.state_dict(), plain.encoder.state_dict()
+    assert a.keys() == b.keys() and any(not torch.equal(a[k], b[k]) for k in a)
+    res.encoder.save_pretrained(tmp_path / "encoder")
+    res.export(tmp_path / "decoder.safetensors")
+    zerotouch.ZeroTouch.load(tmp_path / "encoder", tmp_path / "decoder.safetensors", shortest_edge=64, crop_size=64)
+
+
 def test_gripper_jitter_offsets_only_the_training_input() -> None:
     """TrainConfig.gripper_jitter: uniform offsets within +-j on the training step's input, none at 0."""
     from zerotouch.training import TrainConfig, _gripper_input
@@ -179,6 +217,34 @@ def test_contact_jitter_widens_only_the_contact_frames() -> None:
     # contact_jitter alone leaves the other frames exact
     d0 = _gripper_input(data, idx, TrainConfig(contact_jitter=0.3), np.random.default_rng(1)).numpy() - grip  # type: ignore[arg-type]
     assert (d0[~contact] == 0).all() and (d0[contact] != 0).all()
+
+
+def test_contact_resample_draws_other_contact_closures() -> None:
+    """TrainConfig.contact_resample: a fraction p of the contact frames takes a random
+    contact frame's closure; the other frames keep theirs; validated as a fraction."""
+    from zerotouch.training import TrainConfig, _gripper_input
+
+    n = 8000
+    grip = np.linspace(0, 1, n, dtype=np.float32)
+    wrench = np.zeros((n, 6), np.float32)
+    wrench[:, 2] = np.where(grip > 0.6, -20 * (grip - 0.6), 0.0)  # contact above 0.61
+    data = SimpleNamespace(gripper=grip, wrench=wrench)
+    contact = np.abs(wrench[:, 2]) > 0.2
+    idx = np.arange(n)
+    out = _gripper_input(data, idx, TrainConfig(contact_resample=1.0), np.random.default_rng(3)).numpy()  # type: ignore[arg-type]
+    np.testing.assert_array_equal(out[~contact], grip[~contact])
+    assert np.isin(out[contact], grip[contact]).all()
+    # independent of the frame's own closure, uniform over the contact closures
+    assert abs(np.corrcoef(out[contact], grip[contact])[0, 1]) < 0.1
+    assert out[contact].mean() == pytest.approx(grip[contact].mean(), abs=0.01)
+    half = _gripper_input(data, idx, TrainConfig(contact_resample=0.5), np.random.default_rng(4)).numpy()  # type: ignore[arg-type]
+    assert (half[contact] != grip[contact]).mean() == pytest.approx(0.5, abs=0.04)
+    # offsets still apply on top (gripper_jitter everywhere here)
+    both = _gripper_input(data, idx, TrainConfig(contact_resample=1.0, gripper_jitter=0.05), np.random.default_rng(5)).numpy()  # type: ignore[arg-type]
+    assert np.abs(both[~contact] - grip[~contact]).max() <= 0.05 + 1e-6 and (both[~contact] != grip[~contact]).any()
+    for bad in (-0.1, 1.5, float("nan"), True, "0.5"):
+        with pytest.raises(ValueError, match="contact_resample"):
+            TrainConfig(contact_resample=bad)  # type: ignore[arg-type]
 
 
 def test_fstar_safety_reaches_the_loss() -> None:

@@ -7,7 +7,7 @@ import numbers
 
 from zerotouch.errors import InvalidInputError
 
-__all__ = ["fraction"]
+__all__ = ["fraction", "in_range"]
 
 
 def fraction(name: str, value: object, *, open_interval: bool = False) -> float:
@@ -25,9 +25,19 @@ def fraction(name: str, value: object, *, open_interval: bool = False) -> float:
         zerotouch.InvalidInputError: not a real number, not finite or out of range
             (a ``ValueError``).
     """
+    return in_range(name, value, 0.0, 1.0, open_interval=open_interval)
+
+
+def in_range(name: str, value: object, low: float, high: float, *, open_interval: bool = False) -> float:
+    """``value`` as a float in [low, high], or in (low, high) when ``open_interval``.
+
+    Raises:
+        zerotouch.InvalidInputError: not a real number, not finite or out of range
+            (a ``ValueError`` naming ``name``, the interval and the value found).
+    """
     real = isinstance(value, numbers.Real) and not isinstance(value, bool)
     v = float(value) if real else math.nan  # type: ignore[arg-type]
-    if not (0.0 < v < 1.0 if open_interval else 0.0 <= v <= 1.0):  # NaN fails both
-        interval = "(0, 1)" if open_interval else "[0, 1]"
+    if not (low < v < high if open_interval else low <= v <= high):  # NaN fails both
+        interval = f"({low:g}, {high:g})" if open_interval else f"[{low:g}, {high:g}]"
         raise InvalidInputError(f"{name}: expected a number in {interval}, found {value!r}")
     return v

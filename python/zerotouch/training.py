@@ -45,11 +45,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from zerotouch._checks import fraction
+from zerotouch._checks import fraction, in_range
 from zerotouch.datasets.lerobot import GraspDataset
 
 #: A frame is in contact when its recorded |Fz| exceeds this (N; the metrics' default).
 CONTACT_THRESHOLD = 0.2
+#: upper bound of the auxiliary loss weights of :class:`TrainConfig`
+MAX_LOSS_WEIGHT = 100.0
 
 __all__ = [
     "EncoderConfig",
@@ -151,6 +153,12 @@ class TrainConfig:
             alone (0.25 -> +-14 N in the sim) hides the closure's force reading where
             there is force to read, while the approach frames, whose predictions the
             controller's latched F* reads, keep the closure as it is.
+        contact_resample: fraction of the contact frames, in [0, 1], whose gripper
+            input is replaced by the closure of a random contact frame of the training
+            split (before the offsets; 0: none). Unlike an offset it keeps the input
+            inside the closures the contact frames have, so the value itself never
+            tells a contact frame, and at 1 the closure says nothing of the force
+            there: the model must read it from the image.
         fstar_safety: asymmetry of the F* loss, in (0, 1) (0.5: the plain smooth L1;
             :func:`zerotouch.nn.fstar_loss`). Above 0.5 asking for too little
             compression costs more than asking for too much, so where the image
@@ -163,6 +171,14 @@ class TrainConfig:
             ``tactile_map`` does, and are trained to give the same wrench and F*
             from it. The exported model is SPEC's ``full`` (its wrench token
             predicts); 0: none.
+        image_force_weight: joint training only, >= 0: weight of an auxiliary loss on
+            an image-only force readout, a two-layer head on the mean of the
+            encoder's patch tokens trained to give each frame's ``Fz`` (standardised
+            by the training split) from the image alone, with no closure and no
+            gravity input. It trains the encoder to carry the force its images show
+            (the fingers' deflection), so the decoder has it to read on objects whose
+            closure-to-force curve it never saw. The head is discarded after
+            training: the exported encoder and decoder are unchanged in form; 0: none.
         seed: torch / shuffling seed.
         threads: torch intra-op threads.
     """
@@ -185,16 +201,20 @@ class TrainConfig:
     augment: bool = True
     gripper_jitter: float = 0.0
     contact_jitter: float = 0.0
+    contact_resample: float = 0.0
     fstar_safety: float = 0.5
     pooled_weight: float = 0.0
+    image_force_weight: float = 0.0
     seed: int = 0
     threads: int = 2
 
     def __post_init__(self) -> None:
         fraction("gripper_jitter", self.gripper_jitter)
         fraction("contact_jitter", self.contact_jitter)
+        fraction("contact_resample", self.contact_resample)
         fraction("fstar_safety", self.fstar_safety, open_interval=True)
         fraction("pooled_weight", self.pooled_weight)
+        in_range("image_force_weight", self.image_force_weight, 0.0, MAX_LOSS_WEIGHT)
 
     @property
     def pooled_readout(self) -> bool:
@@ -309,16 +329,24 @@ def _augment(images: NDArray[np.uint8], rng: np.random.Generator) -> NDArray[np.
 def _gripper_input(data: TrainingData, idx: NDArray[np.int64], config: TrainConfig, rng: np.random.Generator) -> Any:
     """The training step's gripper input: ``data.gripper[idx]`` plus the configured noise.
 
-    Uniform offsets of half-width ``TrainConfig.gripper_jitter``, or
-    ``TrainConfig.contact_jitter`` (when set) on the contact frames
-    (``|Fz| > CONTACT_THRESHOLD``).
+    A fraction ``TrainConfig.contact_resample`` of the contact frames
+    (``|Fz| > CONTACT_THRESHOLD``) first takes the closure of a random contact frame of
+    ``data``; then uniform offsets of half-width ``TrainConfig.gripper_jitter``, or
+    ``TrainConfig.contact_jitter`` (when set) on the contact frames.
     """
     import torch
 
     g = data.gripper[idx]
+    contact = np.abs(data.wrench[idx, 2]) > CONTACT_THRESHOLD
+    if config.contact_resample > 0.0:
+        pool = data.gripper[np.abs(data.wrench[:, 2]) > CONTACT_THRESHOLD]
+        swap = contact & (rng.random(g.shape) < config.contact_resample)
+        if pool.size and swap.any():
+            g = g.copy()
+            g[swap] = pool[rng.integers(0, pool.size, int(swap.sum()))]
     width = np.full(g.shape, config.gripper_jitter, dtype=np.float32)
     if config.contact_jitter > 0.0:
-        width[np.abs(data.wrench[idx, 2]) > CONTACT_THRESHOLD] = config.contact_jitter
+        width[contact] = config.contact_jitter
     if (width > 0.0).any():
         g = (g + width * rng.uniform(-1.0, 1.0, g.shape)).astype(np.float32)
     return torch.from_numpy(np.ascontiguousarray(g))
@@ -714,6 +742,32 @@ def train(
     return TrainResult(model=model, config=config, best_epoch=best_epoch, history=history, seconds=time.perf_counter() - t0, steps=steps)
 
 
+class _ImageForceHead:
+    """Training-only readout of ``Fz`` from the encoder's patch tokens alone.
+
+    Two layers (``hidden -> hidden -> 1``, GELU) on the mean of the tokens, against
+    each frame's recorded ``Fz`` standardised by the training split's mean and
+    standard deviation, with the smooth L1 loss. ``TrainConfig.image_force_weight``.
+    """
+
+    def __init__(self, hidden: int, data: TrainingData) -> None:
+        import torch
+
+        fz = data.wrench[:, 2].astype(np.float64)
+        self.mean, self.std = float(fz.mean()), float(max(fz.std(), 1e-6))
+        self.target = torch.from_numpy(((fz - self.mean) / self.std).astype(np.float32))
+        self.net = torch.nn.Sequential(torch.nn.Linear(hidden, hidden), torch.nn.GELU(), torch.nn.Linear(hidden, 1))
+
+    def parameters(self) -> Iterator[Any]:
+        return self.net.parameters()
+
+    def loss(self, tokens: Any, idx: NDArray[np.int64]) -> Any:
+        import torch
+
+        pred = self.net(tokens.mean(1)).squeeze(1)
+        return torch.nn.functional.smooth_l1_loss(pred, self.target[torch.from_numpy(idx)])
+
+
 def train_joint(
     train_data: TrainingData,
     val_data: TrainingData,
@@ -749,6 +803,7 @@ def train_joint(
     model = _new_decoder(config, int(enc.config.hidden_size), train_data)
     rng = np.random.default_rng(config.seed + 1)
     images = train_data.images
+    force_head = _ImageForceHead(int(enc.config.hidden_size), train_data) if config.image_force_weight > 0 else None
 
     def step(idx: NDArray[np.int64]) -> dict[str, float]:
         enc.train()
@@ -760,14 +815,19 @@ def train_joint(
             pooled_readout=config.pooled_readout,
         )
         loss, terms = _loss_terms(model, out, train_data, idx, config)
+        if force_head is not None:
+            aux = force_head.loss(tokens, idx)
+            loss = loss + config.image_force_weight * aux
+            terms["image_force"] = float(aux)
         loss.backward()
         return terms
 
-    params = list(enc.parameters()) + list(model.parameters())
+    head_params = list(force_head.parameters()) if force_head is not None else []
+    params = list(enc.parameters()) + list(model.parameters()) + head_params
     best, best_epoch, history, steps = _fit(
         step, lambda: selection_score(predict_torch(model, val_data, encoder=enc), val_data),
         lambda: (copy.deepcopy(enc.state_dict()), copy.deepcopy(model.state_dict())), params,
-        [{"params": list(enc.parameters()), "lr": config.encoder_lr}, {"params": list(model.parameters()), "lr": config.lr}],
+        [{"params": list(enc.parameters()), "lr": config.encoder_lr}, {"params": list(model.parameters()) + head_params, "lr": config.lr}],
         len(train_data), config, f"joint encoder + {config.variant}", progress, log,
     )
     enc.load_state_dict(best[0])
