@@ -164,6 +164,8 @@ def main() -> int:
     parser.add_argument("--contact-resample", type=float, default=0.0,
                         help="fraction of the contact frames whose gripper input is another contact frame's closure "
                              "(TrainConfig.contact_resample)")
+    parser.add_argument("--ema-decay", type=float, default=0.0,
+                        help="both stages: select and ship an exponential moving average of the weights (TrainConfig.ema_decay; 0: none)")
     parser.add_argument("--image-force-weight", type=float, default=0.0,
                         help="stage 1: weight of the auxiliary image-only Fz readout on the encoder's tokens "
                              "(TrainConfig.image_force_weight; 0: none)")
@@ -219,7 +221,8 @@ def main() -> int:
         cfg = TrainConfig(variant="full", dim=args.dim, depth=args.depth, epochs=args.epochs, seed=args.seed, batch_size=args.batch_size,
                           eval_every=args.eval_every, threads=args.threads, time_budget=60.0 * args.stage1_minutes,
                           gripper_jitter=args.gripper_jitter, contact_jitter=args.contact_jitter, contact_resample=args.contact_resample,
-                          fstar_safety=args.fstar_safety, pooled_weight=args.pooled_weight, image_force_weight=args.image_force_weight)
+                          fstar_safety=args.fstar_safety, pooled_weight=args.pooled_weight, image_force_weight=args.image_force_weight,
+                          ema_decay=args.ema_decay)
         record: dict[str, Any] = {
             "format": "zerotouch-model-folder", "version": 1,
             "command": " ".join(sys.argv),
@@ -279,7 +282,7 @@ def main() -> int:
                                batch_size=args.batch_size, eval_every=args.eval_every, threads=args.threads,
                                time_budget=60.0 * args.stage2_minutes * share[v] / sum(share.values()),
                                gripper_jitter=args.gripper_jitter, contact_jitter=args.contact_jitter, contact_resample=args.contact_resample,
-                               fstar_safety=args.fstar_safety, pooled_weight=args.pooled_weight)
+                               fstar_safety=args.fstar_safety, pooled_weight=args.pooled_weight, ema_decay=args.ema_decay)
             r = train(tr_t, va_t, vcfg, log=functools.partial(print, "stage2", v, flush=True))
             r.export(out / "ablation" / f"{v}.safetensors")
             tr_pred = predict_torch(r.model, tr_t)

@@ -247,6 +247,55 @@ def test_contact_resample_draws_other_contact_closures() -> None:
             TrainConfig(contact_resample=bad)  # type: ignore[arg-type]
 
 
+def test_ema_decay_selects_the_averaged_weights() -> None:
+    """TrainConfig.ema_decay: validation and the kept snapshot see the moving average of
+    the weights after each step (numpy reference over the recorded trajectory); the
+    trained weights are restored after each evaluation."""
+    from zerotouch.training import TrainConfig, _fit
+
+    for bad in (-0.1, 1.0, 1.5, float("nan"), True, "0.9"):
+        with pytest.raises(ValueError, match="ema_decay"):
+            TrainConfig(ema_decay=bad)  # type: ignore[arg-type]
+    torch.manual_seed(0)
+    w = torch.nn.Parameter(torch.randn(3))
+    target = torch.tensor([1.0, -2.0, 0.5])
+    seen: list[np.ndarray] = []
+    evaluated: list[np.ndarray] = []
+
+    def step(idx: np.ndarray) -> dict[str, float]:
+        seen.append(w.detach().numpy().copy())
+        ((w - target) ** 2).sum().backward()
+        return {}
+
+    def evaluate() -> dict[str, float]:
+        evaluated.append(w.detach().numpy().copy())
+        return {"score": -float(len(evaluated))}  # the last evaluation is the best
+
+    cfg = TrainConfig(epochs=1, batch_size=1, eval_every=2, ema_decay=0.8, lr=0.05)
+    best, best_index, history, steps = _fit(
+        step, evaluate, lambda: w.detach().clone(), [w], [{"params": [w], "lr": cfg.lr}], 20, cfg, "t", False, None,
+    )
+    assert steps == 20 and len(history) == 2 and best_index == 1
+    trajectory = seen + [w.detach().numpy().copy()]  # the weights before each step, and the last
+    avg = trajectory[0].astype(np.float64)
+    averages = []
+    for p in trajectory[1:]:
+        avg = 0.8 * avg + 0.2 * p
+        averages.append(avg.copy())
+    np.testing.assert_allclose(evaluated[0], averages[9], rtol=1e-5, atol=1e-6)  # after step 10
+    np.testing.assert_allclose(evaluated[1], averages[19], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(best.numpy(), averages[19], rtol=1e-5, atol=1e-6)
+    # training goes on from the trained weights: the same trajectory as without averaging
+    with_average = list(seen)
+    seen.clear()
+    evaluated.clear()
+    with torch.no_grad():
+        w.copy_(torch.from_numpy(trajectory[0]))
+    _fit(step, evaluate, lambda: None, [w], [{"params": [w], "lr": cfg.lr}], 20, TrainConfig(epochs=1, batch_size=1, eval_every=2, lr=0.05), "t", False, None)
+    np.testing.assert_array_equal(np.array(seen), np.array(with_average))
+    np.testing.assert_array_equal(evaluated[0], seen[10])  # without averaging: the trained weights
+
+
 def test_fstar_safety_reaches_the_loss() -> None:
     """TrainConfig.fstar_safety: validated, and the training step's F* term is the weighted one."""
     import torch

@@ -33,6 +33,7 @@ force), after which the encoder is frozen.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import math
@@ -47,6 +48,7 @@ from numpy.typing import NDArray
 
 from zerotouch._checks import fraction, in_range
 from zerotouch.datasets.lerobot import GraspDataset
+from zerotouch.errors import InvalidInputError
 
 #: A frame is in contact when its recorded |Fz| exceeds this (N; the metrics' default).
 CONTACT_THRESHOLD = 0.2
@@ -179,6 +181,9 @@ class TrainConfig:
             (the fingers' deflection), so the decoder has it to read on objects whose
             closure-to-force curve it never saw. The head is discarded after
             training: the exported encoder and decoder are unchanged in form; 0: none.
+        ema_decay: in [0, 1): decay of an exponential moving average of the trained
+            weights (e.g. 0.999); validation, checkpoint selection and the returned
+            model use the average instead of the last step's weights (0: none).
         seed: torch / shuffling seed.
         threads: torch intra-op threads.
     """
@@ -205,6 +210,7 @@ class TrainConfig:
     fstar_safety: float = 0.5
     pooled_weight: float = 0.0
     image_force_weight: float = 0.0
+    ema_decay: float = 0.0
     seed: int = 0
     threads: int = 2
 
@@ -215,6 +221,8 @@ class TrainConfig:
         fraction("fstar_safety", self.fstar_safety, open_interval=True)
         fraction("pooled_weight", self.pooled_weight)
         in_range("image_force_weight", self.image_force_weight, 0.0, MAX_LOSS_WEIGHT)
+        if in_range("ema_decay", self.ema_decay, 0.0, 1.0) == 1.0:
+            raise InvalidInputError(f"ema_decay: expected a number in [0, 1), found {self.ema_decay!r}")
 
     @property
     def pooled_readout(self) -> bool:
@@ -597,6 +605,43 @@ def _batches(n: int, batch: int, rng: np.random.Generator) -> Iterator[NDArray[n
         yield np.sort(perm[k * batch : (k + 1) * batch])
 
 
+class _WeightAverage:
+    """Exponential moving average of parameters (``TrainConfig.ema_decay``).
+
+    After each optimiser step ``avg = decay * avg + (1 - decay) * param``; the average
+    starts at the initial parameters. ``swapped()`` puts the averages into the
+    parameters for the duration of a ``with`` block and restores the trained values
+    after it.
+    """
+
+    def __init__(self, params: list[Any], decay: float) -> None:
+        self.params = params
+        self.decay = decay
+        self.avg = [p.detach().clone() for p in params]
+
+    def update(self) -> None:
+        import torch
+
+        with torch.no_grad():
+            for a, p in zip(self.avg, self.params):
+                a.mul_(self.decay).add_(p.detach(), alpha=1.0 - self.decay)
+
+    @contextlib.contextmanager
+    def swapped(self) -> Iterator[None]:
+        import torch
+
+        with torch.no_grad():
+            kept = [p.detach().clone() for p in self.params]
+            for p, a in zip(self.params, self.avg):
+                p.copy_(a)
+        try:
+            yield
+        finally:
+            with torch.no_grad():
+                for p, k in zip(self.params, kept):
+                    p.copy_(k)
+
+
 def _fit(
     step_fn: Callable[[NDArray[np.int64]], dict[str, float]],
     evaluate: Callable[[], dict[str, float]],
@@ -625,6 +670,7 @@ def _fit(
         bar = tqdm(total=100, desc=desc, leave=False, unit="%", bar_format="{l_bar}{bar}| {n:.0f}/100 % [{elapsed}<{remaining}]{postfix}")
     best: tuple[float, int, Any] = (math.inf, -1, None)
     history: list[dict[str, float]] = []
+    ema = _WeightAverage(params, config.ema_decay) if config.ema_decay > 0 else None
     done = False
     epoch = 0
     while not done and epoch < config.epochs:
@@ -638,6 +684,8 @@ def _fit(
             terms = step_fn(idx)
             torch.nn.utils.clip_grad_norm_(params, 1.0)
             opt.step()
+            if ema is not None:
+                ema.update()
             sched.step += 1
             count += 1
             for name, v in terms.items():
@@ -649,13 +697,15 @@ def _fit(
             if (k + 1) in evals_at or done:
                 row: dict[str, float] = {"epoch": epoch + (k + 1) / steps_per_epoch, "step": float(sched.step)}
                 row.update({f"train_{name}": v / count for name, v in sums.items()})
-                row.update({f"val_{name}": v for name, v in evaluate().items()})
-                row["seconds"] = time.perf_counter() - sched.t0
-                history.append(row)
-                if log is not None:
-                    log(json.dumps({key: round(v, 4) for key, v in row.items()}))
-                if best[2] is None or row["val_score"] < best[0]:
-                    best = (row["val_score"], len(history) - 1, snapshot())
+                with ema.swapped() if ema is not None else contextlib.nullcontext():
+                    # evaluated and kept: the averaged weights, when there are
+                    row.update({f"val_{name}": v for name, v in evaluate().items()})
+                    row["seconds"] = time.perf_counter() - sched.t0
+                    history.append(row)
+                    if log is not None:
+                        log(json.dumps({key: round(v, 4) for key, v in row.items()}))
+                    if best[2] is None or row["val_score"] < best[0]:
+                        best = (row["val_score"], len(history) - 1, snapshot())
                 sums, count = {}, 0
             if done:
                 break
