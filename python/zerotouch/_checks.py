@@ -25,11 +25,17 @@ def fraction(name: str, value: object, *, open_interval: bool = False) -> float:
         zerotouch.InvalidInputError: not a real number, not finite or out of range
             (a ``ValueError``).
     """
-    return in_range(name, value, 0.0, 1.0, open_interval=open_interval)
+    return in_range(name, value, 0.0, 1.0, open_low=open_interval, open_high=open_interval)
 
 
-def in_range(name: str, value: object, low: float, high: float, *, open_interval: bool = False) -> float:
-    """``value`` as a float in [low, high], or in (low, high) when ``open_interval``.
+def in_range(name: str, value: object, low: float, high: float, *, open_low: bool = False, open_high: bool = False) -> float:
+    """``value`` as a float in the interval from ``low`` to ``high``.
+
+    Args:
+        name: the argument's name, for the message.
+        value: a real number (bool and strings are refused).
+        low, high: the interval's ends.
+        open_low, open_high: exclude that end.
 
     Raises:
         zerotouch.InvalidInputError: not a real number, not finite or out of range
@@ -37,7 +43,9 @@ def in_range(name: str, value: object, low: float, high: float, *, open_interval
     """
     real = isinstance(value, numbers.Real) and not isinstance(value, bool)
     v = float(value) if real else math.nan  # type: ignore[arg-type]
-    if not (low < v < high if open_interval else low <= v <= high):  # NaN fails both
-        interval = f"({low:g}, {high:g})" if open_interval else f"[{low:g}, {high:g}]"
+    above = v > low if open_low else v >= low
+    below = v < high if open_high else v <= high
+    if not (above and below):  # NaN fails both
+        interval = f"{'(' if open_low else '['}{low:g}, {high:g}{')' if open_high else ']'}"
         raise InvalidInputError(f"{name}: expected a number in {interval}, found {value!r}")
     return v

@@ -48,7 +48,6 @@ from numpy.typing import NDArray
 
 from zerotouch._checks import fraction, in_range
 from zerotouch.datasets.lerobot import GraspDataset
-from zerotouch.errors import InvalidInputError
 
 #: A frame is in contact when its recorded |Fz| exceeds this (N; the metrics' default).
 CONTACT_THRESHOLD = 0.2
@@ -221,8 +220,7 @@ class TrainConfig:
         fraction("fstar_safety", self.fstar_safety, open_interval=True)
         fraction("pooled_weight", self.pooled_weight)
         in_range("image_force_weight", self.image_force_weight, 0.0, MAX_LOSS_WEIGHT)
-        if in_range("ema_decay", self.ema_decay, 0.0, 1.0) == 1.0:
-            raise InvalidInputError(f"ema_decay: expected a number in [0, 1), found {self.ema_decay!r}")
+        in_range("ema_decay", self.ema_decay, 0.0, 1.0, open_high=True)
 
     @property
     def pooled_readout(self) -> bool:
@@ -804,8 +802,7 @@ class _ImageForceHead:
         import torch
 
         fz = data.wrench[:, 2].astype(np.float64)
-        self.mean, self.std = float(fz.mean()), float(max(fz.std(), 1e-6))
-        self.target = torch.from_numpy(((fz - self.mean) / self.std).astype(np.float32))
+        self.target = torch.from_numpy(((fz - fz.mean()) / max(fz.std(), 1e-6)).astype(np.float32))
         self.net = torch.nn.Sequential(torch.nn.Linear(hidden, hidden), torch.nn.GELU(), torch.nn.Linear(hidden, 1))
 
     def parameters(self) -> Iterator[Any]:
@@ -873,12 +870,11 @@ def train_joint(
         return terms
 
     head_params = list(force_head.parameters()) if force_head is not None else []
-    params = list(enc.parameters()) + list(model.parameters()) + head_params
+    groups = [{"params": list(enc.parameters()), "lr": config.encoder_lr}, {"params": list(model.parameters()) + head_params, "lr": config.lr}]
     best, best_epoch, history, steps = _fit(
         step, lambda: selection_score(predict_torch(model, val_data, encoder=enc), val_data),
-        lambda: (copy.deepcopy(enc.state_dict()), copy.deepcopy(model.state_dict())), params,
-        [{"params": list(enc.parameters()), "lr": config.encoder_lr}, {"params": list(model.parameters()) + head_params, "lr": config.lr}],
-        len(train_data), config, f"joint encoder + {config.variant}", progress, log,
+        lambda: (copy.deepcopy(enc.state_dict()), copy.deepcopy(model.state_dict())), [p for g in groups for p in g["params"]],
+        groups, len(train_data), config, f"joint encoder + {config.variant}", progress, log,
     )
     enc.load_state_dict(best[0])
     model.load_state_dict(best[1])
