@@ -392,42 +392,58 @@ mod simd {
     }
 }
 
-/// The AVX2 + FMA softmax (CPUs without AVX-512): the same polynomial as
-/// [`simd::exp_neg`] at degree 7, on eight lanes.
+/// The AVX2 + FMA softmax (CPUs without AVX-512), on eight lanes.
 #[cfg(target_arch = "x86_64")]
 mod simd256 {
     use std::arch::x86_64::*;
 
-    /// `exp(x)` for `x <= 0`, inputs below -60 (and -inf) giving 0: `2^n p(r)` with
-    /// `x = n ln 2 + r`, `p` the degree-7 Taylor polynomial (relative error < 3e-7).
+    /// `log2 e - f32(log2 e)`.
+    const LOG2_E_LO: f32 = 1.925_963e-8;
+
+    /// Coefficients of the degree-5 polynomial for `2^f` on `[-1/2, 1/2]`,
+    /// from degree 0 up: the constant term 1 (so that `exp(0) = 1`), the
+    /// others fitted for the least maximum relative error (Lawson's
+    /// iteration); relative error < 2e-7 in f32 Horner steps.
+    /// (The linear term is the fit's, near but not `ln 2`.)
+    #[allow(clippy::approx_constant)]
+    const EXP2: [f32; 6] = [
+        1.0,
+        0.693_147,
+        0.240_222_42,
+        0.055_507_336,
+        0.009_671_495,
+        0.001_326_467_5,
+    ];
+
+    /// `exp(x)` for `x <= 0`, inputs below -60 (and -inf) giving 0: with
+    /// `n = round(x log2 e)` and `f = x log2 e - n` (two fused multiply-adds),
+    /// `exp(x) = 2^n 2^f`, `2^f` the polynomial [`EXP2`] and `2^n` added to
+    /// its exponent bits. Relative error below 3e-7 over `[-60, 0]`
+    /// (`avx2_exp_is_accurate` below), in seven multiply-adds
+    /// (a degree-7 Taylor polynomial after a two-step `ln 2` reduction takes
+    /// eleven).
     #[inline(always)]
     unsafe fn exp_neg(x: __m256) -> __m256 {
-        // Lanes below -60 (where the exponent bits below are no longer a normal
-        // float's, or -inf gives NaN) are masked to 0 at the end.
+        // Lanes below -60 (where -inf would give NaN) are masked to 0 at the end.
         let flush = _mm256_cmp_ps::<_CMP_LT_OQ>(x, _mm256_set1_ps(-60.0));
+        let log2e = _mm256_set1_ps(std::f32::consts::LOG2_E);
         let n = _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
-            _mm256_mul_ps(x, _mm256_set1_ps(std::f32::consts::LOG2_E)),
+            _mm256_mul_ps(x, log2e),
         );
-        let r = _mm256_fnmadd_ps(n, _mm256_set1_ps(0.693_359_4), x);
-        let r = _mm256_fnmadd_ps(n, _mm256_set1_ps(-2.121_944_4e-4), r);
-        let mut p = _mm256_set1_ps(1.0 / 5040.0);
-        for c in [
-            1.0 / 720.0,
-            1.0 / 120.0,
-            1.0 / 24.0,
-            1.0 / 6.0,
-            0.5,
-            1.0,
-            1.0,
-        ] {
-            p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(c));
+        // f = x log2 e - n, with log2 e as f32 plus its remainder: exact to
+        // a few ulp of f down to x = -60.
+        let f = _mm256_fmadd_ps(x, _mm256_set1_ps(LOG2_E_LO), _mm256_fmsub_ps(x, log2e, n));
+        let mut p = _mm256_set1_ps(EXP2[5]);
+        for c in [EXP2[4], EXP2[3], EXP2[2], EXP2[1], EXP2[0]] {
+            p = _mm256_fmadd_ps(p, f, _mm256_set1_ps(c));
         }
-        // 2^n from the exponent bits (n in [-87, 0] on unmasked lanes: a normal float).
-        let bits = _mm256_slli_epi32::<23>(_mm256_add_epi32(
-            _mm256_cvtps_epi32(n),
-            _mm256_set1_epi32(127),
-        ));
-        _mm256_andnot_ps(flush, _mm256_mul_ps(p, _mm256_castsi256_ps(bits)))
+        // p in [0.70, 1.42] and n in [-87, 0] on unmasked lanes: adding n to
+        // the exponent field gives a normal float, 2^n p.
+        let scaled = _mm256_add_epi32(
+            _mm256_castps_si256(p),
+            _mm256_slli_epi32::<23>(_mm256_cvtps_epi32(n)),
+        );
+        _mm256_andnot_ps(flush, _mm256_castsi256_ps(scaled))
     }
 
     /// The largest of eight lanes.
@@ -510,5 +526,57 @@ mod simd256 {
             unsafe { _mm256_storeu_ps(p.add(i), _mm256_mul_ps(_mm256_loadu_ps(p.add(i)), iv)) };
         }
         row[full..].iter_mut().for_each(|v| *v *= inv);
+    }
+}
+
+#[cfg(all(test, target_arch = "x86_64"))]
+mod tests {
+    /// The AVX2 `exp` against f64 over `[-60, 0]` (a dense grid, every
+    /// lane position and the scalar tail), through `exp_row` with the row's
+    /// maximum at 0.
+    #[test]
+    fn avx2_exp_is_accurate() {
+        if !super::super::avx2::f32_available() {
+            return;
+        }
+        let xs: Vec<f32> = (0..=600_000).map(|i| -(i as f32) * 1e-4).collect();
+        for width in [xs.len(), 433, 13] {
+            for chunk in xs.chunks(width) {
+                let mut row = chunk.to_vec();
+                row[0] = 0.0;
+                // SAFETY: AVX2 and FMA are available (checked above).
+                let inv = unsafe { super::simd256::exp_row(&mut row) };
+                let mut sum = 0.0f64;
+                for (e, &x) in row.iter().zip(chunk).skip(1) {
+                    let want = (x as f64).exp();
+                    let rel = (*e as f64 - want).abs() / want;
+                    assert!(rel < 3e-7, "exp({x}) = {e}, want {want}: relative {rel:e}");
+                    sum += want;
+                }
+                // Within the f32 summation bound (n ulp) of the row's sum.
+                let want_inv = 1.0 / (1.0 + sum);
+                let bound = chunk.len() as f64 * f32::EPSILON as f64;
+                assert!(
+                    (inv as f64 / want_inv - 1.0).abs() <= bound,
+                    "1/sum {inv} want {want_inv}"
+                );
+            }
+        }
+        // Below -60 and -inf: zero.
+        let mut row = vec![
+            0.0,
+            -60.5,
+            -1e30,
+            f32::NEG_INFINITY,
+            -88.0,
+            -200.0,
+            -61.0,
+            -70.0,
+            -1e3,
+        ];
+        // SAFETY: as above.
+        unsafe { super::simd256::exp_row(&mut row) };
+        assert_eq!(row[0], 1.0);
+        assert!(row[1..].iter().all(|&e| e == 0.0), "{row:?}");
     }
 }
