@@ -424,7 +424,8 @@ mod simd256 {
     /// eleven).
     #[inline(always)]
     unsafe fn exp_neg(x: __m256) -> __m256 {
-        // Lanes below -60 (where -inf would give NaN) are masked to 0 at the end.
+        // Lanes below -60 are masked to 0 at the end: there `n` may leave the
+        // exponent field's range (and -inf gives NaN).
         let flush = _mm256_cmp_ps::<_CMP_LT_OQ>(x, _mm256_set1_ps(-60.0));
         let log2e = _mm256_set1_ps(std::f32::consts::LOG2_E);
         let n = _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
