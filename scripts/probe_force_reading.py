@@ -14,9 +14,19 @@ Two checks on a grasp dataset (``zerotouch generate``), per condition:
    network; ``--probe vit`` is the bundled encoder's architecture (a DINOv2 ViT,
    ``--probe-patch``, ``--probe-hidden``, ``--probe-layers``; the mean of its patch
    tokens through a small MLP).
+3. **Token probe** (``--probe tokens`` or ``tokens-attention``, needs torch): the same,
+   on the model folder's own encoder tokens, frozen (computed once in Rust): how much of
+   the force the encoder hands the decoder. ``tokens`` reads every patch token (the
+   tokens standardised and concatenated, then a three-layer MLP); ``tokens-attention``
+   reads them as SPEC's decoder does, through one learned query of cross-attention
+   (projection, LayerNorm, FiLM by the closure with the offsets the folder's
+   ``training.json`` records, else the training script's +-0.08 and +-0.25 on contact
+   frames; 4 heads), then an MLP. A model whose decoder reads
+   far worse than these probes loses the force in its decoder, not in its encoder.
 
     python scripts/probe_force_reading.py --dataset grasp-data/ [--model DIR] [--probe-minutes 5]
     python scripts/probe_force_reading.py --dataset grasp-data/ --probe vit --probe-layers 1 --probe-minutes 5
+    python scripts/probe_force_reading.py --dataset grasp-data/ --probe tokens --probe-minutes 1 [--model DIR]
 
 Prints markdown tables (``--out FILE`` also writes them).
 """
@@ -27,11 +37,13 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from typing import Any, Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from zerotouch.datasets import load_lerobot
+from zerotouch.training import CONTACT_THRESHOLD
 
 CONTACT_N = 0.5
 """A frame is in contact when its true ``Fz`` is below ``-CONTACT_N`` (N)."""
@@ -103,9 +115,64 @@ def _probe_network(kind: str, image_size: int, patch: int, hidden: int, layers: 
     return lambda: vit, forward
 
 
+TOKEN_PROBES = ("tokens", "tokens-attention")
+"""The probes that read a model folder's frozen encoder tokens instead of the images."""
+
+DEFAULT_OFFSETS = (0.08, 0.25)
+"""``(gripper_jitter, contact_jitter)`` of ``scripts/train_bundled_model.py``'s defaults."""
+
+
+def _training_offsets(model: Path) -> tuple[float, float]:
+    """The closure offsets of the folder's stage-1 training (``training.json``), else :data:`DEFAULT_OFFSETS`."""
+    import json
+
+    try:
+        config = json.loads((model / "training.json").read_text())["stage1"]["config"]
+        base = float(config["gripper_jitter"])
+        return base, float(config["contact_jitter"]) or base
+    except (OSError, KeyError, TypeError, ValueError):
+        return DEFAULT_OFFSETS
+
+
+def _token_probe_network(kind: str, tokens: Any, closure: Any):
+    """A probe on frozen ``(N, T, D)`` tokens: ``(index batch, closure batch) -> (B,)`` Fz."""
+    import torch
+    from torch import nn
+
+    if kind == "tokens":
+        flat = tokens.reshape(len(tokens), -1)
+        mean, std = flat.mean(0), flat.std(0) + 1e-6
+        mlp = nn.Sequential(nn.Linear(flat.shape[1], 128), nn.GELU(), nn.Linear(128, 128), nn.GELU(), nn.Linear(128, 1))
+        return mlp, lambda b, g: mlp((flat[b] - mean) / std).squeeze(1)
+    dim = 64
+    gm, gs = float(closure.mean()), float(closure.std()) + 1e-6
+    m = nn.ModuleDict({
+        "proj": nn.Linear(tokens.shape[2], dim), "norm": nn.LayerNorm(dim),
+        "film": nn.Sequential(nn.Linear(1, 64), nn.GELU(), nn.Linear(64, 2 * dim)),
+        "attn": nn.MultiheadAttention(dim, 4, batch_first=True),
+        "head": nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, 128), nn.GELU(), nn.Linear(128, 1)),
+    })
+    query = nn.Parameter(torch.randn(1, 1, dim) * 0.02)
+    m.register_parameter("query", query)
+
+    def forward(b, g):
+        x = m["norm"](m["proj"](tokens[b]))
+        gamma, beta = m["film"](((g - gm) / gs)[:, None]).chunk(2, -1)
+        x = x * (1 + gamma[:, None]) + beta[:, None]
+        out, _ = m["attn"](query.expand(len(x), -1, -1), x, x)
+        return m["head"](out[:, 0]).squeeze(1)
+
+    return m, forward
+
+
 def probe_table(ds, minutes: float, seed: int, threads: int, *, kind: str = "cnn", patch: int = 8,
-                hidden: int = 64, layers: int = 2) -> str:
-    """Markdown table of the image-only probe's contact-frame errors per split and condition."""
+                hidden: int = 64, layers: int = 2, model: Path | None = None) -> str:
+    """Markdown table of the probe's contact-frame errors per split and condition.
+
+    ``kind`` ``cnn`` / ``vit`` train on the images alone; the :data:`TOKEN_PROBES` read
+    ``model``'s encoder tokens, frozen (``tokens-attention`` also the closure, with the
+    model's training offsets on the training frames, :func:`_training_offsets`).
+    """
     import torch
     from torch import nn
 
@@ -114,25 +181,45 @@ def probe_table(ds, minutes: float, seed: int, threads: int, *, kind: str = "cnn
     rng = np.random.default_rng(seed)
     split = ds.episode_values("split")
     cond = ds.episode_values("condition")
-    images = torch.from_numpy(np.ascontiguousarray(ds.images(np.arange(len(ds))))).permute(0, 3, 1, 2)
     fz = torch.from_numpy(ds.fz.astype(np.float32))
-    module, net = _probe_network(kind, int(images.shape[-1]), patch, hidden, layers)
-    opt = torch.optim.AdamW(module().parameters(), lr=2e-3)
-    batch = 64 if kind == "cnn" else 32
+    closure = torch.from_numpy(ds.gripper.astype(np.float32).reshape(len(ds), -1)[:, 0].copy())
+    inputs: Callable[[Any, bool], tuple[Any, Any]]  # (frame indices, training?) -> the network's arguments
+    if kind in TOKEN_PROBES:
+        from zerotouch.encoders import ModelEncoder
+
+        assert model is not None
+        tokens = torch.from_numpy(ModelEncoder(model / "encoder", num_threads=threads)(ds.images(np.arange(len(ds)))))
+        module, net = _token_probe_network(kind, tokens, closure)
+        batch = 32
+        width = torch.zeros(len(ds))
+        if kind == "tokens-attention":
+            # the closure offsets the model was trained with (TrainConfig.gripper_jitter / contact_jitter)
+            base, on_contact = _training_offsets(model)
+            width = torch.where(torch.from_numpy(np.abs(ds.fz) > CONTACT_THRESHOLD), on_contact, base)
+        inputs = lambda b, train: (b, closure[b] + (width[b] * (2 * torch.rand(len(b)) - 1) if train else 0.0))  # noqa: E731
+    else:
+        images = torch.from_numpy(np.ascontiguousarray(ds.images(np.arange(len(ds))))).permute(0, 3, 1, 2)
+        module_fn, image_net = _probe_network(kind, int(images.shape[-1]), patch, hidden, layers)
+        module, net = module_fn(), lambda x, _g: image_net(x)
+        batch = 64 if kind == "cnn" else 32
+        inputs = lambda b, train: (images[b], None)  # noqa: E731
+    opt = torch.optim.AdamW(module.parameters(), lr=2e-3 if kind not in TOKEN_PROBES else 1e-3)
     train = np.flatnonzero(split == "train")
     t0, steps = time.monotonic(), 0
     while time.monotonic() - t0 < 60.0 * minutes:
         b = torch.from_numpy(rng.choice(train, batch))
-        loss = nn.functional.smooth_l1_loss(net(images[b]), fz[b])
+        loss = nn.functional.smooth_l1_loss(net(*inputs(b, True)), fz[b])
         opt.zero_grad()
         loss.backward()
         opt.step()
         steps += 1
-    module().eval()
+    module.eval()
     with torch.no_grad():
-        pred = torch.cat([net(images[s:s + 512]) for s in range(0, len(ds), 512)]).numpy()
-    what = "CNN" if kind == "cnn" else f"DINOv2 ViT (patch {patch}, hidden {hidden}, {layers} layers)"
-    lines = [f"Image-only {what} probe: {steps} steps of batch {batch} in {minutes:g} min "
+        pred = torch.cat([net(*inputs(torch.arange(s, min(s + 512, len(ds))), False)) for s in range(0, len(ds), 512)]).numpy()
+    what = {"cnn": "Image-only CNN", "vit": f"Image-only DINOv2 ViT (patch {patch}, hidden {hidden}, {layers} layers)",
+            "tokens": f"Frozen-token MLP ({model}/encoder, every patch token)",
+            "tokens-attention": f"Frozen-token attention ({model}/encoder, one query, FiLM by the closure)"}[kind]
+    lines = [f"{what} probe: {steps} steps of batch {batch} in {minutes:g} min "
              f"(contact frames, true Fz < -{CONTACT_N} N)",
              "", "| split | condition | frames | mean abs Fz [N] | MAE [N] | relative | signed [N] |",
              "|---|---|---:|---:|---:|---:|---:|"]
@@ -153,8 +240,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dataset", type=Path, required=True, help="LeRobot v3 grasp dataset (zerotouch generate)")
     parser.add_argument("--model", type=Path, default=None, help="model folder (default: the bundled one)")
     parser.add_argument("--splits", default="validation,test", help="splits of the swap test, comma-separated")
-    parser.add_argument("--probe-minutes", type=float, default=0.0, help="train the image-only probe this long (0: skip)")
-    parser.add_argument("--probe", choices=("cnn", "vit"), default="cnn", help="the image probe's network")
+    parser.add_argument("--probe-minutes", type=float, default=0.0, help="train the probe this long (0: skip)")
+    parser.add_argument("--probe", choices=("cnn", "vit", *TOKEN_PROBES), default="cnn",
+                        help="the probe's network: on the images (cnn, vit) or on the model's frozen encoder tokens")
     parser.add_argument("--probe-patch", type=int, default=8, help="vit probe: patch side, pixels")
     parser.add_argument("--probe-hidden", type=int, default=64, help="vit probe: token width")
     parser.add_argument("--probe-layers", type=int, default=2, help="vit probe: transformer layers")
@@ -174,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
     parts = [f"Swap test, model {model}:", "", swap_table(model, ds, tuple(args.splits.split(",")))]
     if args.probe_minutes > 0:
         parts += ["", probe_table(ds, args.probe_minutes, args.seed, args.threads, kind=args.probe,
-                                  patch=args.probe_patch, hidden=args.probe_hidden, layers=args.probe_layers)]
+                                  patch=args.probe_patch, hidden=args.probe_hidden, layers=args.probe_layers, model=model)]
     text = "\n".join(parts)
     print(text)
     if args.out is not None:

@@ -69,11 +69,11 @@ def test_swap_test_matches_zerotouch_predict(world: tuple[pathlib.Path, pathlib.
     assert checked >= 3
 
 
-@pytest.mark.parametrize("kind", ["cnn", "vit"])
+@pytest.mark.parametrize("kind", ["cnn", "vit", "tokens", "tokens-attention"])
 def test_probe_table_lists_every_condition_with_its_contact_frames(world: tuple[pathlib.Path, pathlib.Path], kind: str) -> None:
-    data, _ = world
+    data, model_dir = world
     ds = load_lerobot(data)
-    table = _script().probe_table(ds, minutes=0.01, seed=0, threads=1, kind=kind, hidden=16, layers=1)
+    table = _script().probe_table(ds, minutes=0.01, seed=0, threads=1, kind=kind, hidden=16, layers=1, model=model_dir)
     rows = {(r[0], r[1]): r for r in _rows("\n".join(table.splitlines()[2:]))}
     split, cond = ds.episode_values("split"), ds.episode_values("condition")
     for s, c in set(zip(split, cond)):
@@ -92,3 +92,37 @@ def test_cli_bounds_the_probe_time(world: tuple[pathlib.Path, pathlib.Path], cap
         _script().main(["--dataset", str(data), "--model", str(model_dir), "--probe-minutes", "-1"])
     assert exc.value.code == 2
     assert "--probe-minutes: expected 0 to 600, found -1" in capsys.readouterr().err
+
+
+def test_token_probe_fits_the_training_frames(world: tuple[pathlib.Path, pathlib.Path]) -> None:
+    """Trained a few seconds on two episodes' frozen tokens, the MLP probe beats the mean of Fz there."""
+    data, model_dir = world
+    ds = load_lerobot(data)
+    table = _script().probe_table(ds, minutes=0.1, seed=0, threads=1, kind="tokens", model=model_dir)
+    assert table.startswith(f"Frozen-token MLP ({model_dir}/encoder")
+    split, cond = ds.episode_values("split"), ds.episode_values("condition")
+    rows = {(r[0], r[1]): r for r in _rows("\n".join(table.splitlines()[2:]))}
+    for (s, c), row in rows.items():
+        if s != "train":
+            continue
+        m = (split == s) & (cond == c) & (ds.fz < -0.5)
+        constant = float(np.abs(ds.fz[split == "train"].mean() - ds.fz[m]).mean())
+        assert float(row[4]) < 0.5 * constant, (c, row, constant)
+
+
+def test_cli_token_probe_reads_the_model_folder(world: tuple[pathlib.Path, pathlib.Path], capsys: pytest.CaptureFixture[str]) -> None:
+    data, model_dir = world
+    assert _script().main(["--dataset", str(data), "--model", str(model_dir), "--probe", "tokens-attention",
+                           "--probe-minutes", "0.01", "--threads", "1"]) == 0
+    out = capsys.readouterr().out
+    assert f"Frozen-token attention ({model_dir}/encoder, one query, FiLM by the closure) probe:" in out
+
+
+def test_attention_probe_takes_the_folders_training_offsets(tmp_path: pathlib.Path) -> None:
+    """TrainConfig's rule: contact_jitter 0 leaves the contact frames at gripper_jitter."""
+    offsets = _script()._training_offsets
+    assert offsets(tmp_path) == (0.08, 0.25)  # no training.json: the training script's defaults
+    (tmp_path / "training.json").write_text('{"stage1": {"config": {"gripper_jitter": 0.1, "contact_jitter": 0.0}}}')
+    assert offsets(tmp_path) == (0.1, 0.1)
+    (tmp_path / "training.json").write_text('{"stage1": {"config": {"gripper_jitter": 0.05, "contact_jitter": 0.3}}}')
+    assert offsets(tmp_path) == (0.05, 0.3)
