@@ -20,8 +20,8 @@ Two checks on a grasp dataset (``zerotouch generate``), per condition:
    tokens standardised and concatenated, then a three-layer MLP); ``tokens-attention``
    reads them as SPEC's decoder does, through one learned query of cross-attention
    (projection, LayerNorm, FiLM by the closure with the offsets the folder's
-   ``training.json`` records, else the training script's +-0.08 and +-0.25 on contact
-   frames; 4 heads), then an MLP. A model whose decoder reads
+   ``training.json`` records, else the bundled model's; 4 heads), then an MLP. Both
+   standardise their inputs by the training split. A model whose decoder reads
    far worse than these probes loses the force in its decoder, not in its encoder.
 
     python scripts/probe_force_reading.py --dataset grasp-data/ [--model DIR] [--probe-minutes 5]
@@ -43,7 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from zerotouch.datasets import load_lerobot
-from zerotouch.training import CONTACT_THRESHOLD
+from zerotouch.training import closure_offset_width
 
 CONTACT_N = 0.5
 """A frame is in contact when its true ``Fz`` is below ``-CONTACT_N`` (N)."""
@@ -118,34 +118,43 @@ def _probe_network(kind: str, image_size: int, patch: int, hidden: int, layers: 
 TOKEN_PROBES = ("tokens", "tokens-attention")
 """The probes that read a model folder's frozen encoder tokens instead of the images."""
 
-DEFAULT_OFFSETS = (0.08, 0.25)
-"""``(gripper_jitter, contact_jitter)`` of ``scripts/train_bundled_model.py``'s defaults."""
+def _training_config(model: Path) -> Any:
+    """The :class:`zerotouch.training.TrainConfig` of the folder's stage-1 training.
 
-
-def _training_offsets(model: Path) -> tuple[float, float]:
-    """The closure offsets of the folder's stage-1 training (``training.json``), else :data:`DEFAULT_OFFSETS`."""
+    Read from the folder's ``training.json``; a folder without one gets the bundled
+    model's (the training script's recipe).
+    """
     import json
+    from dataclasses import fields
 
-    try:
-        config = json.loads((model / "training.json").read_text())["stage1"]["config"]
-        base = float(config["gripper_jitter"])
-        return base, float(config["contact_jitter"]) or base
-    except (OSError, KeyError, TypeError, ValueError):
-        return DEFAULT_OFFSETS
+    from zerotouch.data import bundled_model_dir
+    from zerotouch.training import TrainConfig
+
+    names = {f.name for f in fields(TrainConfig)}
+    for record in (model / "training.json", bundled_model_dir() / "training.json"):
+        try:
+            config = json.loads(record.read_text())["stage1"]["config"]
+            return TrainConfig(**{k: v for k, v in config.items() if k in names})
+        except (OSError, KeyError, TypeError, ValueError):
+            continue
+    return TrainConfig()
 
 
-def _token_probe_network(kind: str, tokens: Any, closure: Any):
-    """A probe on frozen ``(N, T, D)`` tokens: ``(index batch, closure batch) -> (B,)`` Fz."""
+def _token_probe_network(kind: str, tokens: Any, closure: Any, train: Any):
+    """A probe on frozen ``(N, T, D)`` tokens: ``(index batch, closure batch) -> (B,)`` Fz.
+
+    Its input standardisation comes from the ``train`` frames (indices) only.
+    """
     import torch
     from torch import nn
 
     if kind == "tokens":
         flat = tokens.reshape(len(tokens), -1)
-        mean, std = flat.mean(0), flat.std(0) + 1e-6
+        mean, std = flat[train].mean(0), flat[train].std(0) + 1e-6
         mlp = nn.Sequential(nn.Linear(flat.shape[1], 128), nn.GELU(), nn.Linear(128, 128), nn.GELU(), nn.Linear(128, 1))
         return mlp, lambda b, g: mlp((flat[b] - mean) / std).squeeze(1)
     dim = 64
-    gm, gs = float(closure.mean()), float(closure.std()) + 1e-6
+    gm, gs = float(closure[train].mean()), float(closure[train].std()) + 1e-6
     m = nn.ModuleDict({
         "proj": nn.Linear(tokens.shape[2], dim), "norm": nn.LayerNorm(dim),
         "film": nn.Sequential(nn.Linear(1, 64), nn.GELU(), nn.Linear(64, 2 * dim)),
@@ -171,7 +180,7 @@ def probe_table(ds, minutes: float, seed: int, threads: int, *, kind: str = "cnn
 
     ``kind`` ``cnn`` / ``vit`` train on the images alone; the :data:`TOKEN_PROBES` read
     ``model``'s encoder tokens, frozen (``tokens-attention`` also the closure, with the
-    model's training offsets on the training frames, :func:`_training_offsets`).
+    model's training offsets on the training frames, :func:`_training_config`).
     """
     import torch
     from torch import nn
@@ -181,6 +190,7 @@ def probe_table(ds, minutes: float, seed: int, threads: int, *, kind: str = "cnn
     rng = np.random.default_rng(seed)
     split = ds.episode_values("split")
     cond = ds.episode_values("condition")
+    train = np.flatnonzero(split == "train")
     fz = torch.from_numpy(ds.fz.astype(np.float32))
     closure = torch.from_numpy(ds.gripper.astype(np.float32).reshape(len(ds), -1)[:, 0].copy())
     inputs: Callable[[Any, bool], tuple[Any, Any]]  # (frame indices, training?) -> the network's arguments
@@ -189,13 +199,11 @@ def probe_table(ds, minutes: float, seed: int, threads: int, *, kind: str = "cnn
 
         assert model is not None
         tokens = torch.from_numpy(ModelEncoder(model / "encoder", num_threads=threads)(ds.images(np.arange(len(ds)))))
-        module, net = _token_probe_network(kind, tokens, closure)
+        module, net = _token_probe_network(kind, tokens, closure, torch.from_numpy(train))
         batch = 32
         width = torch.zeros(len(ds))
-        if kind == "tokens-attention":
-            # the closure offsets the model was trained with (TrainConfig.gripper_jitter / contact_jitter)
-            base, on_contact = _training_offsets(model)
-            width = torch.where(torch.from_numpy(np.abs(ds.fz) > CONTACT_THRESHOLD), on_contact, base)
+        if kind == "tokens-attention":  # the closure offsets the model was trained with
+            width = torch.from_numpy(closure_offset_width(ds.fz, _training_config(model)))
         inputs = lambda b, train: (b, closure[b] + (width[b] * (2 * torch.rand(len(b)) - 1) if train else 0.0))  # noqa: E731
     else:
         images = torch.from_numpy(np.ascontiguousarray(ds.images(np.arange(len(ds))))).permute(0, 3, 1, 2)
@@ -204,7 +212,6 @@ def probe_table(ds, minutes: float, seed: int, threads: int, *, kind: str = "cnn
         batch = 64 if kind == "cnn" else 32
         inputs = lambda b, train: (images[b], None)  # noqa: E731
     opt = torch.optim.AdamW(module.parameters(), lr=2e-3 if kind not in TOKEN_PROBES else 1e-3)
-    train = np.flatnonzero(split == "train")
     t0, steps = time.monotonic(), 0
     while time.monotonic() - t0 < 60.0 * minutes:
         b = torch.from_numpy(rng.choice(train, batch))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 import pathlib
 
 import numpy as np
@@ -119,10 +120,17 @@ def test_cli_token_probe_reads_the_model_folder(world: tuple[pathlib.Path, pathl
 
 
 def test_attention_probe_takes_the_folders_training_offsets(tmp_path: pathlib.Path) -> None:
-    """TrainConfig's rule: contact_jitter 0 leaves the contact frames at gripper_jitter."""
-    offsets = _script()._training_offsets
-    assert offsets(tmp_path) == (0.08, 0.25)  # no training.json: the training script's defaults
-    (tmp_path / "training.json").write_text('{"stage1": {"config": {"gripper_jitter": 0.1, "contact_jitter": 0.0}}}')
-    assert offsets(tmp_path) == (0.1, 0.1)
+    """The folder's stage-1 TrainConfig, else the bundled model's; TrainConfig's width rule per frame."""
+    from zerotouch.data import bundled_model_dir
+    from zerotouch.training import CONTACT_THRESHOLD, closure_offset_width
+
+    config = _script()._training_config
+    shipped = json.loads((bundled_model_dir() / "training.json").read_text())["stage1"]["config"]
+    fallback = config(tmp_path)  # no training.json: the bundled model's record
+    assert (fallback.gripper_jitter, fallback.contact_jitter) == (shipped["gripper_jitter"], shipped["contact_jitter"])
+    fz = np.array([0.0, -0.1, -CONTACT_THRESHOLD, -0.21, -5.0, 3.0], np.float32)
+    (tmp_path / "training.json").write_text('{"stage1": {"config": {"gripper_jitter": 0.1, "contact_jitter": 0.0, "unknown": 1}}}')
+    np.testing.assert_array_equal(closure_offset_width(fz, config(tmp_path)), np.full(6, 0.1, np.float32))
     (tmp_path / "training.json").write_text('{"stage1": {"config": {"gripper_jitter": 0.05, "contact_jitter": 0.3}}}')
-    assert offsets(tmp_path) == (0.05, 0.3)
+    np.testing.assert_array_equal(closure_offset_width(fz, config(tmp_path)),
+                                  np.array([0.05, 0.05, 0.05, 0.3, 0.3, 0.3], np.float32))

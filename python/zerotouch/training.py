@@ -68,6 +68,7 @@ __all__ = [
     "predict_torch",
     "selection_score",
     "calibrate_folder_fstar_scale",
+    "closure_offset_width",
     "IMAGENET_MEAN",
     "IMAGENET_STD",
 ]
@@ -332,6 +333,27 @@ def _augment(images: NDArray[np.uint8], rng: np.random.Generator) -> NDArray[np.
     return np.clip(x + 0.5, 0, 255).astype(np.uint8)
 
 
+def closure_offset_width(fz: NDArray[np.floating[Any]], config: TrainConfig) -> NDArray[np.float32]:
+    """Per-frame half-width of the training offset on the gripper input, closure units.
+
+    ``TrainConfig.contact_jitter`` on the contact frames (recorded
+    ``|Fz| > CONTACT_THRESHOLD``) when it is set, ``TrainConfig.gripper_jitter`` elsewhere
+    and on every frame when ``contact_jitter`` is 0.
+
+    Args:
+        fz: (N,) recorded ``Fz`` of the frames, N.
+        config: the run's settings.
+
+    Returns:
+        (N,) float32 half-widths.
+    """
+    fz = np.asarray(fz)
+    width = np.full(fz.shape, config.gripper_jitter, dtype=np.float32)
+    if config.contact_jitter > 0.0:
+        width[np.abs(fz) > CONTACT_THRESHOLD] = config.contact_jitter
+    return width
+
+
 def _gripper_input(data: TrainingData, idx: NDArray[np.int64], config: TrainConfig, rng: np.random.Generator) -> Any:
     """The training step's gripper input: ``data.gripper[idx]`` plus the configured noise.
 
@@ -350,9 +372,7 @@ def _gripper_input(data: TrainingData, idx: NDArray[np.int64], config: TrainConf
         if pool.size and swap.any():
             g = g.copy()
             g[swap] = pool[rng.integers(0, pool.size, int(swap.sum()))]
-    width = np.full(g.shape, config.gripper_jitter, dtype=np.float32)
-    if config.contact_jitter > 0.0:
-        width[contact] = config.contact_jitter
+    width = closure_offset_width(data.wrench[idx, 2], config).reshape((-1,) + (1,) * (g.ndim - 1))
     if (width > 0.0).any():
         g = (g + width * rng.uniform(-1.0, 1.0, g.shape)).astype(np.float32)
     return torch.from_numpy(np.ascontiguousarray(g))
