@@ -151,6 +151,9 @@ def main() -> int:
     parser.add_argument("--dim", type=int, default=64)
     parser.add_argument("--depth", type=int, default=1)
     parser.add_argument("--batch-size", type=int, default=32)
+    parser.add_argument("--lr-floor", type=float, default=0.05,
+                        help="both stages: fraction of the peak learning rates the cosine decays to "
+                             "(zerotouch.training.TrainConfig.lr_floor; 1: constant after the warm-up)")
     parser.add_argument("--gripper-jitter", type=float, default=0.08,
                         help="uniform offset (closure units) added to the training frames' gripper input "
                              "(zerotouch.training.TrainConfig.gripper_jitter; 0 for none)")
@@ -222,7 +225,7 @@ def main() -> int:
                           eval_every=args.eval_every, threads=args.threads, time_budget=60.0 * args.stage1_minutes,
                           gripper_jitter=args.gripper_jitter, contact_jitter=args.contact_jitter, contact_resample=args.contact_resample,
                           fstar_safety=args.fstar_safety, pooled_weight=args.pooled_weight, image_force_weight=args.image_force_weight,
-                          ema_decay=args.ema_decay)
+                          ema_decay=args.ema_decay, lr_floor=args.lr_floor)
         record: dict[str, Any] = {
             "format": "zerotouch-model-folder", "version": 1,
             "command": " ".join(sys.argv),
@@ -282,7 +285,8 @@ def main() -> int:
                                batch_size=args.batch_size, eval_every=args.eval_every, threads=args.threads,
                                time_budget=60.0 * args.stage2_minutes * share[v] / sum(share.values()),
                                gripper_jitter=args.gripper_jitter, contact_jitter=args.contact_jitter, contact_resample=args.contact_resample,
-                               fstar_safety=args.fstar_safety, pooled_weight=args.pooled_weight, ema_decay=args.ema_decay)
+                               fstar_safety=args.fstar_safety, pooled_weight=args.pooled_weight, ema_decay=args.ema_decay,
+                               lr_floor=args.lr_floor)
             r = train(tr_t, va_t, vcfg, log=functools.partial(print, "stage2", v, flush=True))
             r.export(out / "ablation" / f"{v}.safetensors")
             tr_pred = predict_torch(r.model, tr_t)

@@ -196,6 +196,29 @@ def test_gripper_jitter_offsets_only_the_training_input() -> None:
                 TrainConfig(**{name: bad})
 
 
+def test_lr_floor_is_where_the_cosine_ends() -> None:
+    """TrainConfig.lr_floor: linear warm-up, then cosine from 1 to the floor (1: constant); a fraction."""
+    from zerotouch.training import TrainConfig, _Schedule
+
+    def factors(floor: float) -> list[float]:
+        sched = _Schedule(100, None, warmup=10, floor=floor)
+        out = []
+        for step in (0, 9, 10, 55, 100, 130):
+            sched.step = step
+            out.append(sched.factor())
+        return out
+
+    # warm-up (step + 1) / 10; then floor + (1 - floor) (1 + cos(pi step / 100)) / 2, held at the end
+    np.testing.assert_allclose(factors(0.05), [0.1, 1.0, 0.05 + 0.95 * (1 + np.cos(0.1 * np.pi)) / 2,
+                                               0.05 + 0.95 * (1 + np.cos(0.55 * np.pi)) / 2, 0.05, 0.05])
+    np.testing.assert_allclose(factors(1.0), [0.1, 1.0, 1.0, 1.0, 1.0, 1.0])
+    np.testing.assert_allclose(factors(0.0)[4:], [0.0, 0.0], atol=1e-12)
+    assert TrainConfig().lr_floor == 0.05
+    for bad in (-0.1, 1.5, float("nan"), True, "1"):
+        with pytest.raises(ValueError, match="lr_floor"):
+            TrainConfig(lr_floor=bad)  # type: ignore[arg-type]
+
+
 def test_contact_jitter_widens_only_the_contact_frames() -> None:
     """TrainConfig.contact_jitter: +-c on frames with |Fz| > 0.2 N, +-gripper_jitter elsewhere."""
     from zerotouch.training import TrainConfig, _gripper_input

@@ -133,9 +133,12 @@ class TrainConfig:
             (:class:`zerotouch.nn.DecoderConfig`).
         epochs: upper bound on passes over the training frames.
         batch_size: frames per step.
-        lr: peak AdamW learning rate (warm-up, then cosine decay to 5 %).
+        lr: peak AdamW learning rate (warm-up, then cosine decay to ``lr_floor``).
         encoder_lr: peak learning rate of the encoder (joint training only).
         weight_decay: AdamW weight decay.
+        lr_floor: in [0, 1]: the fraction of the peak learning rates (``lr``,
+            ``encoder_lr``) the cosine decays to by the end of the run (1: constant
+            after the warm-up, 0: to zero).
         fstar_weight: weight of the F* loss term.
         time_budget: wall-time limit of the optimisation in seconds (None: none);
             the schedule follows whichever of steps and time runs out first.
@@ -200,6 +203,7 @@ class TrainConfig:
     lr: float = 2e-3
     encoder_lr: float = 1e-3
     weight_decay: float = 1e-4
+    lr_floor: float = 0.05
     fstar_weight: float = 2.0
     time_budget: float | None = None
     eval_every: int = 1
@@ -215,6 +219,7 @@ class TrainConfig:
     threads: int = 2
 
     def __post_init__(self) -> None:
+        fraction("lr_floor", self.lr_floor)
         fraction("gripper_jitter", self.gripper_jitter)
         fraction("contact_jitter", self.contact_jitter)
         fraction("contact_resample", self.contact_resample)
@@ -596,12 +601,13 @@ def predict_torch(model: Any, data: TrainingData, *, batch: int = 256, encoder: 
 
 
 class _Schedule:
-    """Warm-up then cosine to 5 %, over whichever of the step and time budgets ends first."""
+    """Warm-up then cosine to ``floor``, over whichever of the step and time budgets ends first."""
 
-    def __init__(self, total_steps: int, budget: float | None, warmup: int = 50) -> None:
+    def __init__(self, total_steps: int, budget: float | None, warmup: int = 50, floor: float = 0.05) -> None:
         self.total = max(1, total_steps)
         self.budget = budget
         self.warmup = warmup
+        self.floor = floor
         self.t0 = time.perf_counter()
         self.step = 0
 
@@ -614,7 +620,7 @@ class _Schedule:
     def factor(self) -> float:
         if self.step < self.warmup:
             return (self.step + 1) / self.warmup
-        return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * self.progress()))
+        return self.floor + (1.0 - self.floor) * 0.5 * (1 + math.cos(math.pi * self.progress()))
 
 
 def _batches(n: int, batch: int, rng: np.random.Generator) -> Iterator[NDArray[np.int64]]:
@@ -678,7 +684,7 @@ def _fit(
     opt = torch.optim.AdamW(groups, weight_decay=config.weight_decay)
     base = [g["lr"] for g in opt.param_groups]
     steps_per_epoch = max(1, n // config.batch_size)
-    sched = _Schedule(steps_per_epoch * config.epochs, config.time_budget)
+    sched = _Schedule(steps_per_epoch * config.epochs, config.time_budget, floor=config.lr_floor)
     evals_at = {int(round(steps_per_epoch * (j + 1) / max(1, config.eval_every))) for j in range(max(1, config.eval_every))}
     bar = None
     if progress:
