@@ -118,6 +118,7 @@ def _probe_network(kind: str, image_size: int, patch: int, hidden: int, layers: 
 TOKEN_PROBES = ("tokens", "tokens-attention")
 """The probes that read a model folder's frozen encoder tokens instead of the images."""
 
+
 def _training_config(model: Path) -> Any:
     """The :class:`zerotouch.training.TrainConfig` of the folder's stage-1 training.
 
