@@ -896,7 +896,7 @@ def train_joint(
         return terms
 
     head_params = list(force_head.parameters()) if force_head is not None else []
-    groups = [{"params": list(enc.parameters()), "lr": config.encoder_lr}, {"params": list(model.parameters()) + head_params, "lr": config.lr}]
+    groups: list[dict[str, Any]] = [{"params": list(enc.parameters()), "lr": config.encoder_lr}, {"params": list(model.parameters()) + head_params, "lr": config.lr}]
     best, best_epoch, history, steps = _fit(
         step, lambda: selection_score(predict_torch(model, val_data, encoder=enc), val_data),
         lambda: (copy.deepcopy(enc.state_dict()), copy.deepcopy(model.state_dict())), [p for g in groups for p in g["params"]],
