@@ -219,6 +219,71 @@ def test_lr_floor_is_where_the_cosine_ends() -> None:
             TrainConfig(lr_floor=bad)  # type: ignore[arg-type]
 
 
+def _smooth_l1(x: np.ndarray) -> np.ndarray:
+    return np.where(np.abs(x) < 1.0, 0.5 * x**2, np.abs(x) - 0.5)
+
+
+def test_force_first_trains_fz_alone_then_only_the_heads(monkeypatch) -> None:
+    """TrainConfig.force_first: phase 1 trains on the Fz component alone (numpy smooth
+    L1 over six components, five of them weighted 0) and is selected on validation Fz;
+    phase 2 leaves the trunk and the wrench head's Fz row exactly as phase 1 selected
+    them and fits the other heads; the model is left trainable, without hooks."""
+    import zerotouch.training as zt
+    from zerotouch.training import TrainConfig, train, train_joint
+
+    for bad in (-1, 1.5, True, "3", 10**7):
+        with pytest.raises(ValueError, match="force_first"):
+            TrainConfig(force_first=bad)  # type: ignore[arg-type]
+    data = _synthetic_data(64, seed=3)
+    tokens = np.random.default_rng(4).normal(0, 1, (64, 16, 8)).astype(np.float32)
+    tr, va = data.take(slice(0, 48)).with_visual(tokens[:48]), data.take(slice(48, 64)).with_visual(tokens[48:])
+    with pytest.raises(ValueError, match="force_first"):
+        train_joint(data, data, TrainConfig(force_first=5), progress=False)
+
+    phase1_losses: list[tuple[float, float]] = []
+    real_force_loss = zt._force_loss_terms
+
+    def force_loss(model, out, d, idx):
+        loss, terms = real_force_loss(model, out, d, idx)
+        z = (d.wrench[idx] - model.norm.wrench_mean.numpy()) / model.norm.wrench_std.numpy()
+        ref = _smooth_l1(out.wrench_norm.detach().numpy()[:, 2] - z[:, 2]).sum() / (6 * len(idx))
+        phase1_losses.append((float(loss), float(ref)))
+        return loss, terms
+
+    at_phase2: dict[str, np.ndarray] = {}
+    real_heads_only = zt._heads_only
+
+    def heads_only(model, lr):
+        at_phase2.update({k: v.detach().numpy().copy() for k, v in model.state_dict().items()})
+        return real_heads_only(model, lr)
+
+    monkeypatch.setattr(zt, "_force_loss_terms", force_loss)
+    monkeypatch.setattr(zt, "_heads_only", heads_only)
+    cfg = TrainConfig(variant="full", dim=16, depth=1, heads=2, state_hidden=16, latent_dim=16, epochs=4, batch_size=8,
+                      eval_every=2, force_first=12, threads=1)
+    r = train(tr, va, cfg, progress=False)
+    assert len(phase1_losses) == 12
+    np.testing.assert_allclose(*zip(*phase1_losses), rtol=1e-5, atol=1e-7)
+    first = [h for h in r.history if h["phase"] == 1.0]
+    later = [h for h in r.history if h["phase"] == 2.0]
+    assert len(first) == 4 and len(later) == 8 and r.steps == 12 + 4 * 6  # 6 steps an epoch, 2 evaluations each
+    for h in first:  # selected on validation Fz alone
+        assert h["val_score"] == h["val_fz_rel"] and set(k for k in h if k.startswith("train_")) == {"train_wrench_fz"}
+    assert r.history[r.best_epoch]["phase"] == 2.0
+    final = {k: v.detach().numpy() for k, v in r.model.state_dict().items()}
+    heads = ("wrench_head", "fstar_head", "dense_head")
+    for k, v in final.items():
+        if not k.startswith(heads):
+            np.testing.assert_array_equal(v, at_phase2[k], err_msg=k)
+    np.testing.assert_array_equal(final["wrench_head.weight"][2], at_phase2["wrench_head.weight"][2])
+    np.testing.assert_array_equal(final["wrench_head.bias"][2], at_phase2["wrench_head.bias"][2])
+    assert not np.array_equal(final["wrench_head.weight"][[0, 1, 3, 4, 5]], at_phase2["wrench_head.weight"][[0, 1, 3, 4, 5]])
+    for k in ("fstar_head.weight", "dense_head.fc2.weight"):
+        assert not np.array_equal(final[k], at_phase2[k]), k
+    assert all(p.requires_grad for p in r.model.parameters())
+    assert not r.model.wrench_head.weight._backward_hooks and not r.model.wrench_head.bias._backward_hooks
+
+
 def test_contact_jitter_widens_only_the_contact_frames() -> None:
     """TrainConfig.contact_jitter: +-c on frames with |Fz| > 0.2 N, +-gripper_jitter elsewhere."""
     from zerotouch.training import TrainConfig, _gripper_input

@@ -7,7 +7,7 @@ import numbers
 
 from zerotouch.errors import InvalidInputError
 
-__all__ = ["fraction", "in_range"]
+__all__ = ["count", "fraction", "in_range"]
 
 
 def fraction(name: str, value: object, *, open_interval: bool = False) -> float:
@@ -49,3 +49,15 @@ def in_range(name: str, value: object, low: float, high: float, *, open_low: boo
         interval = f"{'(' if open_low else '['}{low:g}, {high:g}{')' if open_high else ']'}"
         raise InvalidInputError(f"{name}: expected a number in {interval}, found {value!r}")
     return v
+
+
+def count(name: str, value: object, low: int, high: int) -> int:
+    """``value`` as an int in [``low``, ``high``] (a whole number: bool, floats and strings are refused).
+
+    Raises:
+        zerotouch.InvalidInputError: not an integer or out of range (a ``ValueError``
+            naming ``name``, the interval and the value found).
+    """
+    if not isinstance(value, numbers.Integral) or isinstance(value, bool) or not low <= int(value) <= high:
+        raise InvalidInputError(f"{name}: expected an integer in [{low}, {high}], found {value!r}")
+    return int(value)

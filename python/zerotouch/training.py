@@ -46,13 +46,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from zerotouch._checks import fraction, in_range
+from zerotouch._checks import count, fraction, in_range
 from zerotouch.datasets.lerobot import GraspDataset
+from zerotouch.errors import InvalidInputError
 
 #: A frame is in contact when its recorded |Fz| exceeds this (N; the metrics' default).
 CONTACT_THRESHOLD = 0.2
 #: upper bound of the auxiliary loss weights of :class:`TrainConfig`
 MAX_LOSS_WEIGHT = 100.0
+#: upper bound of :attr:`TrainConfig.force_first`, steps
+MAX_FORCE_FIRST = 1_000_000
 
 __all__ = [
     "EncoderConfig",
@@ -187,6 +190,15 @@ class TrainConfig:
         ema_decay: in [0, 1): decay of an exponential moving average of the trained
             weights (e.g. 0.999); validation, checkpoint selection and the returned
             model use the average instead of the last step's weights (0: none).
+        force_first: :func:`train` only (frozen tokens), steps in [0, 10**6]: length of a
+            first phase that trains the whole decoder on the ``Fz`` component of the
+            wrench loss alone (no other component, no F*, no maps), at the constant
+            peak rate after the warm-up, and keeps its checkpoint of lowest validation
+            ``Fz`` error. The second phase then freezes everything but the heads (the
+            wrench head's other five rows, the F* head and the dense head) and fits
+            them with every loss term over the usual schedule, so the force readout
+            the first phase found is exported unchanged. 0: one phase, every loss
+            from the start.
         seed: torch / shuffling seed.
         threads: torch intra-op threads.
     """
@@ -215,6 +227,7 @@ class TrainConfig:
     pooled_weight: float = 0.0
     image_force_weight: float = 0.0
     ema_decay: float = 0.0
+    force_first: int = 0
     seed: int = 0
     threads: int = 2
 
@@ -227,6 +240,7 @@ class TrainConfig:
         fraction("pooled_weight", self.pooled_weight)
         in_range("image_force_weight", self.image_force_weight, 0.0, MAX_LOSS_WEIGHT)
         in_range("ema_decay", self.ema_decay, 0.0, 1.0, open_high=True)
+        count("force_first", self.force_first, 0, MAX_FORCE_FIRST)
 
     @property
     def pooled_readout(self) -> bool:
@@ -677,14 +691,24 @@ def _fit(
     desc: str,
     progress: bool,
     log: Callable[[str], None] | None,
+    *,
+    steps: int | None = None,
+    extra: dict[str, float] | None = None,
 ) -> tuple[Any, int, list[dict[str, float]], int]:
+    """The optimisation loop: AdamW over ``groups``, the schedule, evaluations, selection.
+
+    The run ends after ``config.epochs`` epochs, or ``steps`` steps when given, or at
+    ``config.time_budget``, whichever comes first. ``extra`` is added to every history
+    row. Returns the snapshot of lowest validation ``score``, its index in the
+    history, the history and the steps taken.
+    """
     import torch
 
     rng = np.random.default_rng(config.seed)
     opt = torch.optim.AdamW(groups, weight_decay=config.weight_decay)
     base = [g["lr"] for g in opt.param_groups]
     steps_per_epoch = max(1, n // config.batch_size)
-    sched = _Schedule(steps_per_epoch * config.epochs, config.time_budget, floor=config.lr_floor)
+    sched = _Schedule(steps_per_epoch * config.epochs if steps is None else steps, config.time_budget, floor=config.lr_floor)
     evals_at = {int(round(steps_per_epoch * (j + 1) / max(1, config.eval_every))) for j in range(max(1, config.eval_every))}
     bar = None
     if progress:
@@ -697,7 +721,7 @@ def _fit(
     ema = _WeightAverage(params, config.ema_decay) if config.ema_decay > 0 else None
     done = False
     epoch = 0
-    while not done and epoch < config.epochs:
+    while not done and (epoch < config.epochs or steps is not None):
         sums: dict[str, float] = {}
         count = 0
         for k, idx in enumerate(_batches(n, config.batch_size, rng)):
@@ -719,7 +743,7 @@ def _fit(
                 bar.update(round(100 * sched.progress()) - bar.n)
                 bar.set_postfix(step=sched.step, refresh=False)
             if (k + 1) in evals_at or done:
-                row: dict[str, float] = {"epoch": epoch + (k + 1) / steps_per_epoch, "step": float(sched.step)}
+                row: dict[str, float] = {"epoch": epoch + (k + 1) / steps_per_epoch, "step": float(sched.step)} | (extra or {})
                 row.update({f"train_{name}": v / count for name, v in sums.items()})
                 with ema.swapped() if ema is not None else contextlib.nullcontext():
                     # evaluated and kept: the averaged weights, when there are
@@ -751,6 +775,24 @@ def _loss_terms(model: Any, out: Any, data: TrainingData, idx: NDArray[np.int64]
         weights=LossWeights(fstar=config.fstar_weight, fstar_safety=config.fstar_safety, pooled=config.pooled_weight),
     )
     return loss, {k: float(v) for k, v in terms.items()}
+
+
+def _force_loss_terms(model: Any, out: Any, data: TrainingData, idx: NDArray[np.int64]) -> tuple[Any, dict[str, float]]:
+    """``TrainConfig.force_first``'s loss: the wrench term with only its ``Fz`` component.
+
+    The other five components are weighted 0 and the mean still runs over all six,
+    so the term has the scale it has in the full loss.
+    """
+    import torch
+
+    from zerotouch.nn import LossWeights, wrench_loss
+
+    nrm = model.norm
+    fz = slice(_FZ, _FZ + 1)
+    target = torch.from_numpy(np.ascontiguousarray(data.wrench[idx, fz]))
+    loss = wrench_loss(out.wrench_norm[:, fz], target, nrm.wrench_mean[fz], nrm.wrench_std[fz], beta=LossWeights().beta)
+    loss = loss / out.wrench_norm.shape[1]
+    return loss, {"wrench_fz": float(loss)}
 
 
 def _new_decoder(config: TrainConfig, visual_dim: int, data: TrainingData) -> Any:
@@ -795,25 +837,87 @@ def train(
     vis = train_data.visual
     rng = np.random.default_rng(config.seed + 2)
 
+    force_phase = [config.force_first > 0]
+
     def step(idx: NDArray[np.int64]) -> dict[str, float]:
         model.train()
         out = model(
             torch.from_numpy(vis[idx].astype(np.float32)), _gripper_input(train_data, idx, config, rng),
             torch.from_numpy(train_data.gravity[idx]), pooled_readout=config.pooled_readout,
         )
-        loss, terms = _loss_terms(model, out, train_data, idx, config)
+        if force_phase[0]:
+            loss, terms = _force_loss_terms(model, out, train_data, idx)
+        else:
+            loss, terms = _loss_terms(model, out, train_data, idx, config)
         loss.backward()
         return terms
 
-    best, best_epoch, history, steps = _fit(
-        step, lambda: selection_score(predict_torch(model, val_data), val_data),
-        lambda: copy.deepcopy(model.state_dict()), list(model.parameters()),
-        [{"params": list(model.parameters()), "lr": config.lr}], len(train_data), config,
-        f"training {config.variant}", progress, log,
-    )
+    def evaluate() -> dict[str, float]:
+        scores = selection_score(predict_torch(model, val_data), val_data)
+        # the force-first phase trains Fz alone and is selected on it
+        return scores | {"score": scores["fz_rel"]} if force_phase[0] else scores
+
+    def snapshot() -> Any:
+        return copy.deepcopy(model.state_dict())
+
+    params = list(model.parameters())
+    history: list[dict[str, float]] = []
+    steps = 0
+    second = config
+    if config.force_first > 0:
+        half = None if config.time_budget is None else config.time_budget / 2
+        first = replace(config, lr_floor=1.0, time_budget=half)
+        best, _, history, steps = _fit(
+            step, evaluate, snapshot, params, [{"params": params, "lr": config.lr}], len(train_data), first,
+            f"training {config.variant} (Fz first)", progress, log, steps=config.force_first, extra={"phase": 1.0},
+        )
+        model.load_state_dict(best)
+        force_phase[0] = False
+        if config.time_budget is not None:
+            second = replace(config, time_budget=max(0.0, config.time_budget - (time.perf_counter() - t0)))
+    with _heads_only(model, config.lr) if config.force_first > 0 else contextlib.nullcontext(None) as heads:
+        groups: list[dict[str, Any]] = heads if heads is not None else [{"params": params, "lr": config.lr}]
+        best, best_epoch, later, more = _fit(
+            step, evaluate, snapshot, [p for g in groups for p in g["params"]], groups, len(train_data), second,
+            f"training {config.variant}", progress, log, extra={"phase": 2.0} if config.force_first > 0 else None,
+        )
     model.load_state_dict(best)
     model.eval()
-    return TrainResult(model=model, config=config, best_epoch=best_epoch, history=history, seconds=time.perf_counter() - t0, steps=steps)
+    return TrainResult(model=model, config=config, best_epoch=len(history) + best_epoch, history=history + later,
+                       seconds=time.perf_counter() - t0, steps=steps + more)
+
+
+#: the decoder's output heads (``TrainConfig.force_first``'s second phase trains only these)
+_HEADS = ("wrench_head", "fstar_head", "dense_head")
+#: the wrench component the force-first phase trains (Fx, Fy, Fz, Mx, My, Mz)
+_FZ = 2
+
+
+@contextlib.contextmanager
+def _heads_only(model: Any, lr: float) -> Iterator[list[dict[str, Any]]]:
+    """Freeze all but the heads, and the wrench head's ``Fz`` row; yield their optimiser groups.
+
+    The ``Fz`` row's gradient is masked to zero and its group has no weight decay, so
+    AdamW leaves it exactly as the force-first phase selected it. Undone on exit.
+    """
+    import torch
+
+    named = list(model.named_parameters())
+    kept = {n: p.requires_grad for n, p in named}
+    for n, p in named:
+        p.requires_grad_(n.split(".")[0] in _HEADS)
+    head = model.wrench_head
+    mask = torch.ones(head.weight.shape[0])
+    mask[_FZ] = 0.0
+    hooks = [head.weight.register_hook(lambda g: g * mask[:, None]), head.bias.register_hook(lambda g: g * mask)]
+    others = [p for n, p in named if p.requires_grad and n.split(".")[0] != "wrench_head"]
+    try:
+        yield [{"params": [head.weight, head.bias], "lr": lr, "weight_decay": 0.0}, {"params": others, "lr": lr}]
+    finally:
+        for h in hooks:
+            h.remove()
+        for n, p in named:
+            p.requires_grad_(kept[n])
 
 
 class _ImageForceHead:
@@ -869,6 +973,8 @@ def train_joint(
 
     if train_data.images is None or val_data.images is None:
         raise ValueError("train_data, val_data: expected images (prepare(..., images=True)), found None")
+    if config.force_first:
+        raise InvalidInputError(f"config.force_first: expected 0 for joint training (train() only), found {config.force_first}")
     t0 = time.perf_counter()
     torch.set_num_threads(config.threads)
     enc = encoder if encoder is not None else encoder_config.build(config.seed)
