@@ -168,9 +168,13 @@ def main() -> int:
                         help="fraction of the contact frames whose gripper input is another contact frame's closure "
                              "(TrainConfig.contact_resample)")
     parser.add_argument("--force-first", type=int, default=0,
-                        help="stage 2 full only: steps of an Fz-only first phase, after which only the heads are fitted "
+                        help="stage 2 full only: steps of a first phase on the Fz term alone (plus --force-first-fstar-weight times F*), "
+                             "after which only the heads are fitted "
                              "(zerotouch.training.TrainConfig.force_first; it gets at most half of full's share of "
                              "--stage2-minutes, so raise that with it; 0: none)")
+    parser.add_argument("--force-first-fstar-weight", type=float, default=0.0,
+                        help="with --force-first: weight of the F* term in the first phase "
+                             "(zerotouch.training.TrainConfig.force_first_fstar_weight)")
     parser.add_argument("--ema-decay", type=float, default=0.0,
                         help="both stages: select and ship an exponential moving average of the weights (TrainConfig.ema_decay; 0: none)")
     parser.add_argument("--image-force-weight", type=float, default=0.0,
@@ -290,7 +294,8 @@ def main() -> int:
                                time_budget=60.0 * args.stage2_minutes * share[v] / sum(share.values()),
                                gripper_jitter=args.gripper_jitter, contact_jitter=args.contact_jitter, contact_resample=args.contact_resample,
                                fstar_safety=args.fstar_safety, pooled_weight=args.pooled_weight, ema_decay=args.ema_decay,
-                               lr_floor=args.lr_floor, force_first=args.force_first if v == "full" else 0)
+                               lr_floor=args.lr_floor, force_first=args.force_first if v == "full" else 0,
+                               force_first_fstar_weight=args.force_first_fstar_weight)
             r = train(tr_t, va_t, vcfg, log=functools.partial(print, "stage2", v, flush=True))
             r.export(out / "ablation" / f"{v}.safetensors")
             tr_pred = predict_torch(r.model, tr_t)

@@ -225,7 +225,8 @@ def _smooth_l1(x: np.ndarray) -> np.ndarray:
 
 def test_force_first_trains_fz_alone_then_only_the_heads(monkeypatch) -> None:
     """TrainConfig.force_first: phase 1 trains on the Fz component alone (numpy smooth
-    L1 over six components, five of them weighted 0) and is selected on validation Fz;
+    L1 over six components, five of them weighted 0) plus force_first_fstar_weight
+    times the F* term, and is selected on validation Fz;
     phase 2 leaves the trunk and the wrench head's Fz row exactly as phase 1 selected
     them and fits the other heads; the model is left trainable, without hooks."""
     import zerotouch.training as zt
@@ -234,6 +235,9 @@ def test_force_first_trains_fz_alone_then_only_the_heads(monkeypatch) -> None:
     for bad in (-1, 1.5, True, "3", 10**7):
         with pytest.raises(ValueError, match="force_first"):
             TrainConfig(force_first=bad)  # type: ignore[arg-type]
+    for bad_weight in (-0.1, float("nan"), 101.0, "1"):
+        with pytest.raises(ValueError, match="force_first_fstar_weight"):
+            TrainConfig(force_first_fstar_weight=bad_weight)  # type: ignore[arg-type]
     data = _synthetic_data(64, seed=3)
     tokens = np.random.default_rng(4).normal(0, 1, (64, 16, 8)).astype(np.float32)
     tr, va = data.take(slice(0, 48)).with_visual(tokens[:48]), data.take(slice(48, 64)).with_visual(tokens[48:])
@@ -243,11 +247,15 @@ def test_force_first_trains_fz_alone_then_only_the_heads(monkeypatch) -> None:
     phase1_losses: list[tuple[float, float]] = []
     real_force_loss = zt._force_loss_terms
 
-    def force_loss(model, out, d, idx):
-        loss, terms = real_force_loss(model, out, d, idx)
+    def force_loss(model, out, d, idx, config):
+        from zerotouch.nn import fstar_loss  # checked against numpy in test_nn
+
+        loss, terms = real_force_loss(model, out, d, idx, config)
         z = (d.wrench[idx] - model.norm.wrench_mean.numpy()) / model.norm.wrench_std.numpy()
         ref = _smooth_l1(out.wrench_norm.detach().numpy()[:, 2] - z[:, 2]).sum() / (6 * len(idx))
-        phase1_losses.append((float(loss), float(ref)))
+        fs = fstar_loss(out.fstar_norm, torch.from_numpy(np.nan_to_num(d.fstar[idx])), torch.from_numpy(d.fstar_mask[idx]),
+                        model.norm.fstar_mean, model.norm.fstar_std, safety=config.fstar_safety)
+        phase1_losses.append((float(loss), float(ref + 0.5 * float(fs))))
         return loss, terms
 
     at_phase2: dict[str, np.ndarray] = {}
@@ -260,7 +268,7 @@ def test_force_first_trains_fz_alone_then_only_the_heads(monkeypatch) -> None:
     monkeypatch.setattr(zt, "_force_loss_terms", force_loss)
     monkeypatch.setattr(zt, "_heads_only", heads_only)
     cfg = TrainConfig(variant="full", dim=16, depth=1, heads=2, state_hidden=16, latent_dim=16, epochs=4, batch_size=8,
-                      eval_every=2, force_first=12, threads=1)
+                      eval_every=2, force_first=12, force_first_fstar_weight=0.5, fstar_safety=0.8, threads=1)
     r = train(tr, va, cfg, progress=False)
     assert len(phase1_losses) == 12
     np.testing.assert_allclose(*zip(*phase1_losses), rtol=1e-5, atol=1e-7)
@@ -268,7 +276,7 @@ def test_force_first_trains_fz_alone_then_only_the_heads(monkeypatch) -> None:
     later = [h for h in r.history if h["phase"] == 2.0]
     assert len(first) == 4 and len(later) == 8 and r.steps == 12 + 4 * 6  # 6 steps an epoch, 2 evaluations each
     for h in first:  # selected on validation Fz alone
-        assert h["val_score"] == h["val_fz_rel"] and set(k for k in h if k.startswith("train_")) == {"train_wrench_fz"}
+        assert h["val_score"] == h["val_fz_rel"] and set(k for k in h if k.startswith("train_")) == {"train_wrench_fz", "train_fstar"}
     assert r.history[r.best_epoch]["phase"] == 2.0
     final = {k: v.detach().numpy() for k, v in r.model.state_dict().items()}
     heads = ("wrench_head", "fstar_head", "dense_head")

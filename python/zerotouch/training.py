@@ -199,6 +199,9 @@ class TrainConfig:
             them with every loss term over the usual schedule, so the force readout
             the first phase found is exported unchanged. 0: one phase, every loss
             from the start.
+        force_first_fstar_weight: >= 0: weight of the F* term (with ``fstar_safety``)
+            in the force-first phase, so that the shared latent also carries what the
+            F* head reads (0: ``Fz`` alone).
         seed: torch / shuffling seed.
         threads: torch intra-op threads.
     """
@@ -228,6 +231,7 @@ class TrainConfig:
     image_force_weight: float = 0.0
     ema_decay: float = 0.0
     force_first: int = 0
+    force_first_fstar_weight: float = 0.0
     seed: int = 0
     threads: int = 2
 
@@ -241,6 +245,7 @@ class TrainConfig:
         in_range("image_force_weight", self.image_force_weight, 0.0, MAX_LOSS_WEIGHT)
         in_range("ema_decay", self.ema_decay, 0.0, 1.0, open_high=True)
         count("force_first", self.force_first, 0, MAX_FORCE_FIRST)
+        in_range("force_first_fstar_weight", self.force_first_fstar_weight, 0.0, MAX_LOSS_WEIGHT)
 
     @property
     def pooled_readout(self) -> bool:
@@ -777,22 +782,32 @@ def _loss_terms(model: Any, out: Any, data: TrainingData, idx: NDArray[np.int64]
     return loss, {k: float(v) for k, v in terms.items()}
 
 
-def _force_loss_terms(model: Any, out: Any, data: TrainingData, idx: NDArray[np.int64]) -> tuple[Any, dict[str, float]]:
-    """``TrainConfig.force_first``'s loss: the wrench term with only its ``Fz`` component.
+def _force_loss_terms(
+    model: Any, out: Any, data: TrainingData, idx: NDArray[np.int64], config: TrainConfig
+) -> tuple[Any, dict[str, float]]:
+    """``TrainConfig.force_first``'s loss: the wrench term with only its ``Fz`` component,
+    plus ``force_first_fstar_weight`` times the F* term.
 
-    The other five components are weighted 0 and the mean still runs over all six,
-    so the term has the scale it has in the full loss.
+    The other five wrench components are weighted 0 and the mean still runs over all
+    six, so the term has the scale it has in the full loss.
     """
     import torch
 
-    from zerotouch.nn import LossWeights, wrench_loss
+    from zerotouch.nn import LossWeights, fstar_loss, wrench_loss
 
     nrm = model.norm
+    beta = LossWeights().beta
+    t = lambda a: torch.from_numpy(np.ascontiguousarray(a))  # noqa: E731
     fz = slice(_FZ, _FZ + 1)
-    target = torch.from_numpy(np.ascontiguousarray(data.wrench[idx, fz]))
-    loss = wrench_loss(out.wrench_norm[:, fz], target, nrm.wrench_mean[fz], nrm.wrench_std[fz], beta=LossWeights().beta)
+    loss = wrench_loss(out.wrench_norm[:, fz], t(data.wrench[idx, fz]), nrm.wrench_mean[fz], nrm.wrench_std[fz], beta=beta)
     loss = loss / out.wrench_norm.shape[1]
-    return loss, {"wrench_fz": float(loss)}
+    terms = {"wrench_fz": float(loss)}
+    if config.force_first_fstar_weight > 0:
+        fs = fstar_loss(out.fstar_norm, t(np.nan_to_num(data.fstar[idx])), t(data.fstar_mask[idx]), nrm.fstar_mean, nrm.fstar_std,
+                        beta=beta, safety=config.fstar_safety)
+        terms["fstar"] = float(fs)
+        loss = loss + config.force_first_fstar_weight * fs
+    return loss, terms
 
 
 def _new_decoder(config: TrainConfig, visual_dim: int, data: TrainingData) -> Any:
@@ -846,7 +861,7 @@ def train(
             torch.from_numpy(train_data.gravity[idx]), pooled_readout=config.pooled_readout,
         )
         if force_phase[0]:
-            loss, terms = _force_loss_terms(model, out, train_data, idx)
+            loss, terms = _force_loss_terms(model, out, train_data, idx, config)
         else:
             loss, terms = _loss_terms(model, out, train_data, idx, config)
         loss.backward()
