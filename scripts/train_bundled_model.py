@@ -169,9 +169,11 @@ def main() -> int:
                              "(TrainConfig.contact_resample)")
     parser.add_argument("--force-first", type=int, default=0,
                         help="stage 2 full only: steps of a first phase on the Fz term alone (plus --force-first-fstar-weight times F*), "
-                             "after which only the heads are fitted "
-                             "(zerotouch.training.TrainConfig.force_first; it gets at most half of full's share of "
-                             "--stage2-minutes, so raise that with it; 0: none)")
+                             "after which only the heads are fitted in full's share of --stage2-minutes "
+                             "(zerotouch.training.TrainConfig.force_first; 0: none)")
+    parser.add_argument("--force-first-minutes", type=float, default=8.0,
+                        help="with --force-first: wall-time limit of the first phase, on top of --stage2-minutes "
+                             "(TrainConfig.force_first_budget)")
     parser.add_argument("--force-first-fstar-weight", type=float, default=0.0,
                         help="with --force-first: weight of the F* term in the first phase "
                              "(zerotouch.training.TrainConfig.force_first_fstar_weight)")
@@ -295,7 +297,8 @@ def main() -> int:
                                gripper_jitter=args.gripper_jitter, contact_jitter=args.contact_jitter, contact_resample=args.contact_resample,
                                fstar_safety=args.fstar_safety, pooled_weight=args.pooled_weight, ema_decay=args.ema_decay,
                                lr_floor=args.lr_floor, force_first=args.force_first if v == "full" else 0,
-                               force_first_fstar_weight=args.force_first_fstar_weight)
+                               force_first_fstar_weight=args.force_first_fstar_weight,
+                               force_first_budget=60.0 * args.force_first_minutes)
             r = train(tr_t, va_t, vcfg, log=functools.partial(print, "stage2", v, flush=True))
             r.export(out / "ablation" / f"{v}.safetensors")
             tr_pred = predict_torch(r.model, tr_t)

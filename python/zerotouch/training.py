@@ -144,7 +144,8 @@ class TrainConfig:
             after the warm-up, 0: to zero).
         fstar_weight: weight of the F* loss term.
         time_budget: wall-time limit of the optimisation in seconds (None: none);
-            the schedule follows whichever of steps and time runs out first.
+            the schedule follows whichever of steps and time runs out first. With
+            ``force_first``, the limit of its second phase.
         eval_every: validation passes per epoch (checkpoint selection candidates).
         augment: random brightness/contrast/colour jitter of the images (joint).
         gripper_jitter: half-width of a uniform random offset added to each training
@@ -196,9 +197,11 @@ class TrainConfig:
             peak rate after the warm-up, and keeps its checkpoint of lowest validation
             ``Fz`` error. The second phase then freezes everything but the heads (the
             wrench head's other five rows, the F* head and the dense head) and fits
-            them with every loss term over the usual schedule, so the force readout
-            the first phase found is exported unchanged. 0: one phase, every loss
-            from the start.
+            them with every loss term over the usual schedule (``epochs``,
+            ``time_budget``), so the force readout the first phase found is exported
+            unchanged. 0: one phase, every loss from the start.
+        force_first_budget: wall-time limit of the force-first phase in seconds
+            (None: its steps only); ``time_budget`` is the second phase's.
         force_first_fstar_weight: >= 0: weight of the F* term (with ``fstar_safety``)
             in the force-first phase, so that the shared latent also carries what the
             F* head reads (0: ``Fz`` alone).
@@ -232,6 +235,7 @@ class TrainConfig:
     ema_decay: float = 0.0
     force_first: int = 0
     force_first_fstar_weight: float = 0.0
+    force_first_budget: float | None = None
     seed: int = 0
     threads: int = 2
 
@@ -246,6 +250,8 @@ class TrainConfig:
         in_range("ema_decay", self.ema_decay, 0.0, 1.0, open_high=True)
         count("force_first", self.force_first, 0, MAX_FORCE_FIRST)
         in_range("force_first_fstar_weight", self.force_first_fstar_weight, 0.0, MAX_LOSS_WEIGHT)
+        if self.force_first_budget is not None:
+            in_range("force_first_budget", self.force_first_budget, 0.0, MAX_FORCE_FIRST, open_low=True)
 
     @property
     def pooled_readout(self) -> bool:
@@ -878,22 +884,18 @@ def train(
     params = list(model.parameters())
     history: list[dict[str, float]] = []
     steps = 0
-    second = config
     if config.force_first > 0:
-        half = None if config.time_budget is None else config.time_budget / 2
-        first = replace(config, lr_floor=1.0, time_budget=half)
+        first = replace(config, lr_floor=1.0, time_budget=config.force_first_budget)
         best, _, history, steps = _fit(
             step, evaluate, snapshot, params, [{"params": params, "lr": config.lr}], len(train_data), first,
             f"training {config.variant} (Fz first)", progress, log, steps=config.force_first, extra={"phase": 1.0},
         )
         model.load_state_dict(best)
         force_phase[0] = False
-        if config.time_budget is not None:
-            second = replace(config, time_budget=max(0.0, config.time_budget - (time.perf_counter() - t0)))
     with _heads_only(model, config.lr) if config.force_first > 0 else contextlib.nullcontext(None) as heads:
         groups: list[dict[str, Any]] = heads if heads is not None else [{"params": params, "lr": config.lr}]
         best, best_epoch, later, more = _fit(
-            step, evaluate, snapshot, [p for g in groups for p in g["params"]], groups, len(train_data), second,
+            step, evaluate, snapshot, [p for g in groups for p in g["params"]], groups, len(train_data), config,
             f"training {config.variant}", progress, log, extra={"phase": 2.0} if config.force_first > 0 else None,
         )
     model.load_state_dict(best)
