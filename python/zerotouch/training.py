@@ -193,7 +193,7 @@ class TrainConfig:
             model use the average instead of the last step's weights (0: none).
         force_first: :func:`train` only (frozen tokens), steps in [0, 10**6]: length of a
             first phase that trains the whole decoder on the ``Fz`` component of the
-            wrench loss alone (no other component, no F*, no maps), at the constant
+            wrench loss alone (no other component and no maps; F* only at ``force_first_fstar_weight``), at the constant
             peak rate after the warm-up, and keeps its checkpoint of lowest validation
             ``Fz`` error. The second phase then freezes everything but the heads (the
             wrench head's other five rows, the F* head and the dense head) and fits
