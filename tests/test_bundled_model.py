@@ -223,12 +223,14 @@ def _smooth_l1(x: np.ndarray) -> np.ndarray:
     return np.where(np.abs(x) < 1.0, 0.5 * x**2, np.abs(x) - 0.5)
 
 
-def test_force_first_trains_fz_alone_then_only_the_heads(monkeypatch) -> None:
+@pytest.mark.parametrize("ema_decay", [0.0, 0.9])
+def test_force_first_trains_fz_alone_then_only_the_heads(monkeypatch, ema_decay: float) -> None:
     """TrainConfig.force_first: phase 1 trains on the Fz component alone (numpy smooth
     L1 over six components, five of them weighted 0) plus force_first_fstar_weight
     times the F* term, and is selected on validation Fz;
     phase 2 leaves the trunk and the wrench head's Fz row exactly as phase 1 selected
-    them and fits the other heads; the model is left trainable, without hooks."""
+    them (with a weight average too) and fits the other heads; the model is left
+    trainable, without hooks."""
     import zerotouch.training as zt
     from zerotouch.training import TrainConfig, train, train_joint
 
@@ -271,7 +273,8 @@ def test_force_first_trains_fz_alone_then_only_the_heads(monkeypatch) -> None:
     monkeypatch.setattr(zt, "_force_loss_terms", force_loss)
     monkeypatch.setattr(zt, "_heads_only", heads_only)
     cfg = TrainConfig(variant="full", dim=16, depth=1, heads=2, state_hidden=16, latent_dim=16, epochs=4, batch_size=8,
-                      eval_every=2, force_first=12, force_first_fstar_weight=0.5, fstar_safety=0.8, threads=1)
+                      eval_every=2, force_first=12, force_first_fstar_weight=0.5, fstar_safety=0.8, threads=1,
+                      ema_decay=ema_decay)
     r = train(tr, va, cfg, progress=False)
     assert len(phase1_losses) == 12
     np.testing.assert_allclose(*zip(*phase1_losses), rtol=1e-5, atol=1e-7)

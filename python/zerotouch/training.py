@@ -657,8 +657,9 @@ def _batches(n: int, batch: int, rng: np.random.Generator) -> Iterator[NDArray[n
 class _WeightAverage:
     """Exponential moving average of parameters (``TrainConfig.ema_decay``).
 
-    After each optimiser step ``avg = decay * avg + (1 - decay) * param``; the average
-    starts at the initial parameters. ``swapped()`` puts the averages into the
+    After each optimiser step ``avg = decay * avg + (1 - decay) * param`` (as
+    ``avg + (1 - decay) * (param - avg)``, so a parameter that does not move keeps its
+    average exactly); the average starts at the initial parameters. ``swapped()`` puts the averages into the
     parameters for the duration of a ``with`` block and restores the trained values
     after it.
     """
@@ -673,7 +674,7 @@ class _WeightAverage:
 
         with torch.no_grad():
             for a, p in zip(self.avg, self.params):
-                a.mul_(self.decay).add_(p.detach(), alpha=1.0 - self.decay)
+                a.lerp_(p.detach(), 1.0 - self.decay)
 
     @contextlib.contextmanager
     def swapped(self) -> Iterator[None]:
