@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import zerotouch
 
@@ -33,5 +34,17 @@ def test_core_stub_matches_extension() -> None:
         [sys.executable, "-m", "mypy.stubtest", "zerotouch._core", "--ignore-missing-stub"],
         capture_output=True,
         text=True,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_package_type_checks() -> None:
+    """mypy over python/zerotouch with pyproject.toml's settings: no errors."""
+    root = Path(__file__).resolve().parents[1]
+    result = subprocess.run(
+        [sys.executable, "-m", "mypy", "--config-file", str(root / "pyproject.toml"), str(root / "python" / "zerotouch")],
+        capture_output=True,
+        text=True,
+        cwd=root,
     )
     assert result.returncode == 0, result.stdout + result.stderr

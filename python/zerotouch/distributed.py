@@ -57,7 +57,7 @@ class _BlockEvaluator:
     """One block of frames -> one serialized accumulator (the decoder is loaded once
     per worker process and cached)."""
 
-    _cache: dict[tuple[str, int], Any] = {}
+    _cache: dict[tuple[str, str | int], Any] = {}
 
     def __init__(self, model_path: str, labels: Any, keys: dict[str, str], patch: int, encoder: str | None = None) -> None:
         import zerotouch

@@ -125,7 +125,7 @@ def pad_maps(
         ValueError: if the shapes disagree or a value is not finite.
     """
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-    fn = np.asarray(normal, dtype=np.float64).reshape(-1)
+    fn: NDArray[np.float64] = np.asarray(normal, dtype=np.float64).reshape(-1)
     ft = np.asarray(tangential, dtype=np.float64).reshape(-1, 2)
     if not (pts.shape[0] == fn.shape[0] == ft.shape[0]):
         raise ValueError(

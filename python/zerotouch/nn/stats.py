@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from zerotouch.errors import InvalidInputError
 
@@ -99,7 +100,8 @@ def compute_normalization(
             raise InvalidInputError(f"{name}: expected finite values, found NaN or inf")
 
     if fstar is None:
-        f_mean, f_std = np.zeros(1), np.ones(1)
+        f_mean: NDArray[np.float64] = np.zeros(1)
+        f_std: NDArray[np.float64] = np.ones(1)
     else:
         f = _array(fstar, "fstar", "(N,)")
         if f.shape != (n,):
