@@ -240,9 +240,11 @@ def test_force_first_trains_fz_alone_then_only_the_heads(monkeypatch, ema_decay:
     for bad_weight in (-0.1, float("nan"), 101.0, "1"):
         with pytest.raises(ValueError, match="force_first_fstar_weight"):
             TrainConfig(force_first_fstar_weight=bad_weight)  # type: ignore[arg-type]
-    for bad_budget in (0.0, -5.0, float("inf"), "60"):
+    for bad_budget in (0.0, -5.0, float("inf"), float("nan"), 2e6, "60"):
         with pytest.raises(ValueError, match="force_first_budget"):
             TrainConfig(force_first_budget=bad_budget)  # type: ignore[arg-type]
+        with pytest.raises(ValueError, match="time_budget"):
+            TrainConfig(time_budget=bad_budget)  # type: ignore[arg-type]
     data = _synthetic_data(64, seed=3)
     tokens = np.random.default_rng(4).normal(0, 1, (64, 16, 8)).astype(np.float32)
     tr, va = data.take(slice(0, 48)).with_visual(tokens[:48]), data.take(slice(48, 64)).with_visual(tokens[48:])

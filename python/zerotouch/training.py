@@ -56,6 +56,8 @@ CONTACT_THRESHOLD = 0.2
 MAX_LOSS_WEIGHT = 100.0
 #: upper bound of :attr:`TrainConfig.force_first`, steps
 MAX_FORCE_FIRST = 1_000_000
+#: upper bound of the wall-time budgets of :class:`TrainConfig`, seconds
+MAX_TIME_BUDGET = 1e6
 
 __all__ = [
     "EncoderConfig",
@@ -143,7 +145,8 @@ class TrainConfig:
             ``encoder_lr``) the cosine decays to by the end of the run (1: constant
             after the warm-up, 0: to zero).
         fstar_weight: weight of the F* loss term.
-        time_budget: wall-time limit of the optimisation in seconds (None: none);
+        time_budget: wall-time limit of the optimisation in seconds, in (0, 10**6]
+            (None: none);
             the schedule follows whichever of steps and time runs out first. With
             ``force_first``, the limit of its second phase.
         eval_every: validation passes per epoch (checkpoint selection candidates).
@@ -193,15 +196,15 @@ class TrainConfig:
             model use the average instead of the last step's weights (0: none).
         force_first: :func:`train` only (frozen tokens), steps in [0, 10**6]: length of a
             first phase that trains the whole decoder on the ``Fz`` component of the
-            wrench loss alone (no other component and no maps; F* only at ``force_first_fstar_weight``), at the constant
-            peak rate after the warm-up, and keeps its checkpoint of lowest validation
-            ``Fz`` error. The second phase then freezes everything but the heads (the
+            wrench loss alone (no other component and no maps; F* only at
+            ``force_first_fstar_weight``), at the constant peak rate after the warm-up,
+            and keeps its checkpoint of lowest validation ``Fz`` error. The second phase then freezes everything but the heads (the
             wrench head's other five rows, the F* head and the dense head) and fits
             them with every loss term over the usual schedule (``epochs``,
             ``time_budget``), so the force readout the first phase found is exported
             unchanged. 0: one phase, every loss from the start.
-        force_first_budget: wall-time limit of the force-first phase in seconds
-            (None: its steps only); ``time_budget`` is the second phase's.
+        force_first_budget: wall-time limit of the force-first phase in seconds, in
+            (0, 10**6] (None: its steps only); ``time_budget`` is the second phase's.
         force_first_fstar_weight: >= 0: weight of the F* term (with ``fstar_safety``)
             in the force-first phase, so that the shared latent also carries what the
             F* head reads (0: ``Fz`` alone).
@@ -250,8 +253,9 @@ class TrainConfig:
         in_range("ema_decay", self.ema_decay, 0.0, 1.0, open_high=True)
         count("force_first", self.force_first, 0, MAX_FORCE_FIRST)
         in_range("force_first_fstar_weight", self.force_first_fstar_weight, 0.0, MAX_LOSS_WEIGHT)
-        if self.force_first_budget is not None:
-            in_range("force_first_budget", self.force_first_budget, 0.0, MAX_FORCE_FIRST, open_low=True)
+        for name in ("time_budget", "force_first_budget"):
+            if getattr(self, name) is not None:
+                in_range(name, getattr(self, name), 0.0, MAX_TIME_BUDGET, open_low=True)
 
     @property
     def pooled_readout(self) -> bool:
@@ -659,8 +663,8 @@ class _WeightAverage:
 
     After each optimiser step ``avg = decay * avg + (1 - decay) * param`` (as
     ``avg + (1 - decay) * (param - avg)``, so a parameter that does not move keeps its
-    average exactly); the average starts at the initial parameters. ``swapped()`` puts the averages into the
-    parameters for the duration of a ``with`` block and restores the trained values
+    average exactly); the average starts at the initial parameters. ``swapped()`` puts
+    the averages into the parameters for the duration of a ``with`` block and restores the trained values
     after it.
     """
 
