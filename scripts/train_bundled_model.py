@@ -109,6 +109,14 @@ def _rust_test_eval(model_dir: Path, ds: Any, variants: dict[str, Path], n_resam
     return out
 
 
+def _row_tokens(rows: list[int], grid: int) -> tuple[int, ...]:
+    """The row-major token indices of whole patch rows of a ``grid`` x ``grid`` patch grid."""
+    bad = [r for r in rows if not 0 <= r < grid]
+    if bad:
+        raise SystemExit(f"--force-rows: expected rows in [0, {grid}) of the {grid} x {grid} patch grid, found {bad}")
+    return tuple(r * grid + c for r in sorted(set(rows)) for c in range(grid))
+
+
 def _latency(model_dir: Path, image_size: int) -> dict[str, float]:
     """Median batch-1 latency (ms) of the Rust encoder and decoder, 2 threads."""
     import zerotouch
@@ -177,6 +185,12 @@ def main() -> int:
     parser.add_argument("--force-first-fstar-weight", type=float, default=0.0,
                         help="with --force-first: weight of the F* term in the first phase "
                              "(zerotouch.training.TrainConfig.force_first_fstar_weight)")
+    parser.add_argument("--force-swap", type=float, default=0.0,
+                        help="with --force-first: fraction of the first phase's contact frames whose tokens outside --force-rows "
+                             "are another contact frame's (TrainConfig.force_swap; 0: none)")
+    parser.add_argument("--force-rows", type=int, nargs="+", default=[5],
+                        help="with --force-swap: the patch rows kept, where the renders show the fingers' gauges "
+                             "(default 5: pixels 40-47 of a 64 px render at patch 8)")
     parser.add_argument("--ema-decay", type=float, default=0.0,
                         help="both stages: select and ship an exponential moving average of the weights (TrainConfig.ema_decay; 0: none)")
     parser.add_argument("--image-force-weight", type=float, default=0.0,
@@ -298,7 +312,9 @@ def main() -> int:
                                fstar_safety=args.fstar_safety, pooled_weight=args.pooled_weight, ema_decay=args.ema_decay,
                                lr_floor=args.lr_floor, force_first=args.force_first if v == "full" else 0,
                                force_first_fstar_weight=args.force_first_fstar_weight,
-                               force_first_budget=60.0 * args.force_first_minutes)
+                               force_first_budget=60.0 * args.force_first_minutes,
+                               force_swap=args.force_swap if v == "full" else 0.0,
+                               force_tokens=_row_tokens(args.force_rows, image_size // int(encoder.config.patch_size)) if args.force_swap > 0 and v == "full" else ())
             r = train(tr_t, va_t, vcfg, log=functools.partial(print, "stage2", v, flush=True))
             r.export(out / "ablation" / f"{v}.safetensors")
             tr_pred = predict_torch(r.model, tr_t)

@@ -300,6 +300,69 @@ def test_force_first_trains_fz_alone_then_only_the_heads(monkeypatch, ema_decay:
     assert not r.model.wrench_head.weight._backward_hooks and not r.model.wrench_head.bias._backward_hooks
 
 
+def test_force_swap_replaces_the_contact_frames_context_in_the_force_first_phase_only(monkeypatch) -> None:
+    """TrainConfig.force_swap: in each force-first step, every contact frame (fraction 1)
+    reaches the decoder with its force_tokens and, everywhere else, the tokens of one
+    contact frame of the training split; the approach frames and every phase-2 step
+    read their own tokens. Bad settings are refused by name."""
+    import zerotouch.nn as ztnn
+    import zerotouch.training as zt
+    from zerotouch._core import MAX_TOKENS
+    from zerotouch.training import TrainConfig, train
+
+    for bad in (-0.1, 1.5, float("nan"), "0.5", True):
+        with pytest.raises(ValueError, match="force_swap"):
+            TrainConfig(force_first=5, force_tokens=(0,), force_swap=bad)  # type: ignore[arg-type]
+    for bad_tokens in ((-1,), (MAX_TOKENS,), (1.5,), (True,), "5", tuple(range(MAX_TOKENS + 1))):
+        with pytest.raises(ValueError, match="force_tokens"):
+            TrainConfig(force_tokens=bad_tokens)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="force_swap.*force_first=0"):
+        TrainConfig(force_swap=0.5, force_tokens=(0,))
+    with pytest.raises(ValueError, match="force_swap.*force_tokens=\\(\\)"):
+        TrainConfig(force_swap=0.5, force_first=5)
+    assert TrainConfig(force_tokens=[3, 4]).force_tokens == (3, 4)
+
+    data = _synthetic_data(64, seed=5)
+    n_tok, keep = 6, (1, 4)
+    tokens = np.random.default_rng(6).normal(0, 1, (64, n_tok, 8)).astype(np.float32)
+    tr, va = data.take(slice(0, 48)).with_visual(tokens[:48]), data.take(slice(48, 64)).with_visual(tokens[48:])
+    cfg = TrainConfig(variant="full", dim=16, depth=1, heads=2, state_hidden=16, latent_dim=16, epochs=2, batch_size=8,
+                      force_first=10, force_swap=1.0, force_tokens=keep, threads=1)
+    with pytest.raises(ValueError, match="force_tokens"):
+        train(tr, va, TrainConfig(force_first=2, force_swap=1.0, force_tokens=(n_tok,), threads=1), progress=False)
+
+    steps: list[list] = []
+    real_input, real_forward = zt._gripper_input, ztnn.ZeroTouchDecoder.forward
+
+    def forward(self, visual, *a, **k):
+        if self.training:
+            steps.append([visual.detach().numpy().copy()])
+        return real_forward(self, visual, *a, **k)
+
+    def gripper_input(d, idx, config, rng):
+        steps[-1].append(idx.copy())
+        return real_input(d, idx, config, rng)
+
+    monkeypatch.setattr(ztnn.ZeroTouchDecoder, "forward", forward)
+    monkeypatch.setattr(zt, "_gripper_input", gripper_input)
+    train(tr, va, cfg, progress=False)
+    assert len(steps) == 10 + 2 * 6
+    own = tr.visual.astype(np.float32)
+    contact = np.abs(tr.wrench[:, 2]) > 0.2
+    context = [t for t in range(n_tok) if t not in keep]
+    swapped = 0
+    for k, (seen, idx) in enumerate(steps):
+        for row, f in zip(seen, idx):
+            if k >= 10 or not contact[f]:
+                np.testing.assert_array_equal(row, own[f])
+                continue
+            np.testing.assert_array_equal(row[list(keep)], own[f][list(keep)])
+            src = [j for j in np.flatnonzero(contact) if np.array_equal(row[context], own[j][context])]
+            assert src, (k, f)
+            swapped += src != [f]
+    assert swapped > 10
+
+
 def test_contact_jitter_widens_only_the_contact_frames() -> None:
     """TrainConfig.contact_jitter: +-c on frames with |Fz| > 0.2 N, +-gripper_jitter elsewhere."""
     from zerotouch.training import TrainConfig, _gripper_input

@@ -237,6 +237,9 @@ class ContactDecoder:
 
 # --- encoder ---
 
+#: the most patch tokens per image the encoder makes (and ``TrainConfig.force_tokens`` indexes)
+MAX_TOKENS: int
+
 
 @final
 class EncoderOutput:

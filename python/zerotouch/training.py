@@ -47,6 +47,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from zerotouch._checks import count, fraction, in_range
+from zerotouch._core import MAX_TOKENS
 from zerotouch.datasets.lerobot import GraspDataset
 from zerotouch.errors import InvalidInputError
 
@@ -208,6 +209,19 @@ class TrainConfig:
         force_first_fstar_weight: >= 0: weight of the F* term (with ``fstar_safety``)
             in the force-first phase, so that the shared latent also carries what the
             F* head reads (0: ``Fz`` alone).
+        force_swap: with ``force_first``, in [0, 1]: the fraction of each
+            force-first step's contact frames (recorded ``|Fz| > 0.2`` N) whose visual
+            tokens outside ``force_tokens`` are replaced by the same positions' tokens
+            of a random contact frame of the training split. The ``Fz`` label stays the
+            frame's own, so the readout the first phase trains (and the second keeps)
+            reads the force from the tokens where the image shows it (the fingers'
+            deflection gauges), not from what the object looks like, which does not
+            carry over to an unseen object. The approach frames, which supervise F*,
+            are never swapped. 0: none.
+        force_tokens: the indices (row-major over the patch grid, in
+            [0, ``MAX_TOKENS``)) of the visual tokens ``force_swap`` keeps (e.g.
+            ``tuple(range(40, 48))``: row 5 of an 8 x 8 grid, where the bundled
+            model's 64 px renders show the gauges).
         seed: torch / shuffling seed.
         threads: torch intra-op threads.
     """
@@ -239,6 +253,8 @@ class TrainConfig:
     force_first: int = 0
     force_first_fstar_weight: float = 0.0
     force_first_budget: float | None = None
+    force_swap: float = 0.0
+    force_tokens: tuple[int, ...] = ()
     seed: int = 0
     threads: int = 2
 
@@ -256,6 +272,17 @@ class TrainConfig:
         for name in ("time_budget", "force_first_budget"):
             if getattr(self, name) is not None:
                 in_range(name, getattr(self, name), 0.0, MAX_TIME_BUDGET, open_low=True)
+        fraction("force_swap", self.force_swap)
+        if not isinstance(self.force_tokens, (tuple, list)) or len(self.force_tokens) > MAX_TOKENS:
+            raise InvalidInputError(f"force_tokens: expected a tuple of at most {MAX_TOKENS} token indices, found {self.force_tokens!r}")
+        for i, t in enumerate(self.force_tokens):
+            count(f"force_tokens[{i}]", t, 0, MAX_TOKENS - 1)
+        if self.force_swap > 0 and (self.force_first == 0 or not self.force_tokens):
+            raise InvalidInputError(
+                f"force_swap: expected 0 without force_first and force_tokens (it acts in the force-first phase), found "
+                f"{self.force_swap} with force_first={self.force_first}, force_tokens={tuple(self.force_tokens)!r}"
+            )
+        object.__setattr__(self, "force_tokens", tuple(int(t) for t in self.force_tokens))
 
     @property
     def pooled_readout(self) -> bool:
@@ -821,6 +848,31 @@ def _force_loss_terms(
     return loss, terms
 
 
+class _ContextSwap:
+    """``TrainConfig.force_swap``: a step's tokens with the contact frames' context swapped.
+
+    For a random ``force_swap`` fraction of the batch's contact frames (recorded
+    ``|Fz| > CONTACT_THRESHOLD``), every token outside ``force_tokens`` is taken from a
+    random contact frame of the training split; ``force_tokens`` stay the frame's own.
+    """
+
+    def __init__(self, data: TrainingData, config: TrainConfig) -> None:
+        assert data.visual is not None
+        self.visual = data.visual
+        self.contact = np.abs(data.wrench[:, _FZ]) > CONTACT_THRESHOLD
+        self.pool = np.flatnonzero(self.contact)
+        self.context = np.setdiff1d(np.arange(data.visual.shape[1]), np.asarray(config.force_tokens))
+        self.fraction = config.force_swap
+
+    def __call__(self, idx: NDArray[np.int64], rng: np.random.Generator) -> NDArray[Any]:
+        tokens = self.visual[idx]
+        rows = np.flatnonzero(self.contact[idx] & (rng.random(len(idx)) < self.fraction))
+        if rows.size and self.pool.size:
+            src = self.pool[rng.integers(0, self.pool.size, rows.size)]
+            tokens[rows[:, None], self.context[None, :]] = self.visual[src[:, None], self.context[None, :]]
+        return tokens
+
+
 def _new_decoder(config: TrainConfig, visual_dim: int, data: TrainingData) -> Any:
     from zerotouch.nn import ZeroTouchDecoder, compute_normalization
 
@@ -864,11 +916,15 @@ def train(
     rng = np.random.default_rng(config.seed + 2)
 
     force_phase = [config.force_first > 0]
+    if config.force_tokens and max(config.force_tokens) >= vis.shape[1]:
+        raise InvalidInputError(f"config.force_tokens: expected indices below the {vis.shape[1]} visual tokens, found {max(config.force_tokens)}")
+    swap = _ContextSwap(train_data, config) if config.force_swap > 0 else None
 
     def step(idx: NDArray[np.int64]) -> dict[str, float]:
         model.train()
+        tokens = swap(idx, rng) if swap is not None and force_phase[0] else vis[idx]
         out = model(
-            torch.from_numpy(vis[idx].astype(np.float32)), _gripper_input(train_data, idx, config, rng),
+            torch.from_numpy(tokens.astype(np.float32)), _gripper_input(train_data, idx, config, rng),
             torch.from_numpy(train_data.gravity[idx]), pooled_readout=config.pooled_readout,
         )
         if force_phase[0]:

@@ -664,8 +664,9 @@ impl PyZeroTouch {
     }
 }
 
-/// Add the encoder classes to the extension module.
+/// Add the encoder classes (and the patch-count bound) to the extension module.
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("MAX_TOKENS", crate::vision::MAX_TOKENS)?;
     m.add_class::<PyVisualEncoder>()?;
     m.add_class::<PyEncoderOutput>()?;
     m.add_class::<PyZeroTouch>()?;
