@@ -334,14 +334,15 @@ def test_force_swap_replaces_the_contact_frames_context_in_the_force_first_phase
     steps: list[list] = []
     real_input, real_forward = zt._gripper_input, ztnn.ZeroTouchDecoder.forward
 
+    # a training step builds its gripper input (the batch's frame indices) before the forward pass
+    def gripper_input(d, idx, config, rng):
+        steps.append([None, idx.copy()])
+        return real_input(d, idx, config, rng)
+
     def forward(self, visual, *a, **k):
         if self.training:
-            steps.append([visual.detach().numpy().copy()])
+            steps[-1][0] = visual.detach().numpy().copy()
         return real_forward(self, visual, *a, **k)
-
-    def gripper_input(d, idx, config, rng):
-        steps[-1].append(idx.copy())
-        return real_input(d, idx, config, rng)
 
     monkeypatch.setattr(ztnn.ZeroTouchDecoder, "forward", forward)
     monkeypatch.setattr(zt, "_gripper_input", gripper_input)
